@@ -1,0 +1,1 @@
+"""The method's core: numpy/torch only, no rclpy and no *_msgs imports."""

@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# Creates .venv at the checkout's root if it is missing or its pins changed, and
+# installs the project into it (editable). Safe to run again: it is a no-op then.
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$root"
+stamp=".venv/.poseprobe-env-stamp"
+want="$(cat requirements.txt constraints.txt setup.py | sha256sum | cut -d' ' -f1)"
+if [ -x .venv/bin/python ] && [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
+  exit 0
+fi
+start=$(date +%s)
+echo "[setup] creating the environment in .venv (one time, a few minutes)"
+PY="${PYTHON:-python3}"
+[ -x .venv/bin/python ] || "$PY" -m venv .venv
+.venv/bin/python -m pip install -q --upgrade "pip>=23" >/dev/null 2>&1 || true
+# torch first and alone: its pin decides CPU build (local wheel here) vs CUDA build (PyPI elsewhere).
+.venv/bin/python -m pip install -q -c constraints.txt "$(grep -E '^torch==' requirements.txt)"
+.venv/bin/python -m pip install -q -r requirements.txt -c constraints.txt
+.venv/bin/python -m pip install -q --no-deps --no-build-isolation -e .
+echo "$want" > "$stamp"
+echo "[setup] done in $(( $(date +%s) - start )) s, $(du -sh .venv | cut -f1) in .venv"
