@@ -1,0 +1,1 @@
+"""ROS message <-> core types; reads fields by name and imports no rclpy."""
