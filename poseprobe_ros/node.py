@@ -1,0 +1,320 @@
+"""ROS 2 node `probe_node`: the rclpy shell over the anytime pose-probe session (ProbeSession).
+
+Subscriptions (image, camera_info, probe_mask; sensor-data QoS with overrides)
+feed the stamp pairing; one worker thread owns the pipeline; results go out through
+`publishing.MessageOutputs`. Callbacks never wait on estimation: the input group only
+pairs and queues, the worker-facing group (services, ~/render_pose) only hands
+requests over. Parameters are declared with defaults and validated on set.
+"""
+from __future__ import annotations
+
+import sys
+import threading
+from dataclasses import dataclass
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray, PoseStamped
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos_overriding_options import QoSOverridingOptions
+from sensor_msgs.msg import CameraInfo, Image
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import Marker
+
+from msg_conventions import topics
+from msg_conventions.fields import fill_message
+from msg_conventions.pose import matrix_from_pose_stamped
+from msg_conventions.qos import LATCHED, to_rclpy
+from poseprobe_ros.core.errors import ConfigError, MessageConversionError, PoseProbeError
+from poseprobe_ros.core.types import Stamp
+from poseprobe_ros.keyframes import KeyframeSelectionConfig
+from poseprobe_ros.pairing import InputProblem, PairingConfig, ProblemKind
+from poseprobe_ros.publishing import OUTPUT_TOPICS, MessageOutputs
+from poseprobe_ros.session import ProbeSession, SessionConfig
+
+NODE_NAME = "probe_node"
+
+_MSG_CLASSES = {
+    "geometry_msgs/msg/PoseStamped": PoseStamped,
+    "geometry_msgs/msg/PoseArray": PoseArray,
+    "sensor_msgs/msg/Image": Image,
+    "sensor_msgs/msg/CameraInfo": CameraInfo,
+    "visualization_msgs/msg/Marker": Marker,
+    "diagnostic_msgs/msg/DiagnosticArray": DiagnosticArray,
+}
+
+
+@dataclass(frozen=True)
+class _Param:
+    section: str  # "session", "selection", "pairing" or "node"
+    field: str
+    description: str
+    read_only: bool = False
+
+
+_SESSION_DEFAULTS = SessionConfig()
+_SELECTION_DEFAULTS = KeyframeSelectionConfig()
+_PAIRING_DEFAULTS = PairingConfig()
+
+# Parameter name -> where its value lives; defaults come from the config dataclasses.
+PARAMETERS: dict[str, _Param] = {
+    "keyframe_mode": _Param("session", "keyframe_mode", "'stream' (select keyframes) or 'views' (every paired frame)"),
+    "max_keyframes": _Param("selection", "max_keyframes", "keyframes kept at most"),
+    "device": _Param("session", "device", "'cpu' or 'cuda' (fixed at start-up)", read_only=True),
+    "probe_frame": _Param("session", "probe_frame", "frame_id of poses and the probe mesh"),
+    "output_dir": _Param("node", "output_dir", "folder ~/save writes the results into"),
+    "max_refine_steps": _Param("session", "max_refine_steps", "refinement steps after the latest keyframe; -1 = anytime, no end"),
+    "refine_chunk_steps": _Param("session", "refine_chunk_steps", "steps per refinement chunk (poses re-published between)"),
+    "min_views_to_refine": _Param("session", "min_views_to_refine", "registered keyframes before refinement starts"),
+    "queue_size": _Param("session", "queue_size", "paired frames waiting for the worker (stream mode)"),
+    "selection_period_s": _Param("session", "selection_period_s", "least time between judged stream frames while refining"),
+    "render_period_s": _Param("session", "render_period_s", "least time between renders at the latest keyframe"),
+    "render_scale": _Param("session", "render_scale", "render resolution / keyframe resolution"),
+    "pose_period_s": _Param("session", "pose_period_s", "least time between pose re-publications inside a chunk"),
+    "mesh_period_s": _Param("session", "mesh_period_s", "least time between probe marker publications"),
+    "min_mask_fraction": _Param("selection", "min_mask_fraction", "probe area / image area for 'probe visible'"),
+    "min_sharpness": _Param("selection", "min_sharpness", "floor on the variance of the Laplacian (blur)"),
+    "relative_sharpness": _Param("selection", "relative_sharpness", "blurred below this fraction of recent frames' median"),
+    "min_baseline_deg": _Param("selection", "min_baseline_deg", "median triangulation angle to the last keyframe"),
+    "min_matches": _Param("selection", "min_matches", "fewer matches to the last keyframe = overlap lost"),
+    "pair_buffer_size": _Param("pairing", "buffer_size", "stamps held waiting for their image or mask"),
+    "pair_buffer_mb": _Param("pairing", "buffer_mb", "MiB of raw images held waiting"),
+    "pair_timeout_s": _Param("pairing", "pair_timeout_s", "an unpaired image or mask is dropped after this"),
+    "camera_info_wait_s": _Param("pairing", "camera_info_wait_s", "wait for a same-stamp camera_info (per-frame infos)"),
+    "diagnostics_period_s": _Param("node", "diagnostics_period_s", "period of /diagnostics", read_only=True),
+}
+_NODE_DEFAULTS = {"output_dir": "poseprobe_results", "diagnostics_period_s": 1.0}
+
+
+def _default(param: _Param) -> Any:
+    source = {
+        "session": _SESSION_DEFAULTS,
+        "selection": _SELECTION_DEFAULTS,
+        "pairing": _PAIRING_DEFAULTS,
+    }.get(param.section)
+    return _NODE_DEFAULTS[param.field] if source is None else getattr(source, param.field)
+
+
+def config_from_values(values: dict[str, Any]) -> SessionConfig:
+    """SessionConfig from parameter values (validated; ConfigError names the parameter)."""
+    session, selection, pairing = {}, {}, {}
+    for name, value in values.items():
+        param = PARAMETERS[name]
+        target = {"session": session, "selection": selection, "pairing": pairing}.get(param.section)
+        if target is not None:
+            target[param.field] = value
+    config = SessionConfig(
+        **session,
+        selection=KeyframeSelectionConfig(**selection),
+        pairing=PairingConfig(**pairing),
+    )
+    config.validate()
+    return config
+
+
+class ProbeNode(Node):
+    """probe_node: camera poses, renders and the probe mesh from image + probe mask streams."""
+
+    def __init__(self, pipeline_factory=None) -> None:
+        super().__init__(NODE_NAME)
+        for name, param in PARAMETERS.items():
+            self.declare_parameter(
+                name, _default(param), ParameterDescriptor(description=param.description, read_only=param.read_only)
+            )
+        self._values = {name: self.get_parameter(name).value for name in PARAMETERS}
+        config = config_from_values(self._values)  # ConfigError at start-up ends main() with one line
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self._input_group = MutuallyExclusiveCallbackGroup()
+        self._worker_group = MutuallyExclusiveCallbackGroup()
+        self._timer_group = MutuallyExclusiveCallbackGroup()
+        self._publishers = {
+            key: self.create_publisher(_MSG_CLASSES[t.msgtype], t.name, to_rclpy(t.qos))
+            for key, t in OUTPUT_TOPICS.items()
+        }
+        self._outputs = MessageOutputs(
+            self._emit, probe_frame=config.probe_frame, node_name=self.get_name(), clock=self._now_stamp
+        )
+        kwargs = {} if pipeline_factory is None else {"pipeline_factory": pipeline_factory}
+        self.session = ProbeSession(
+            config,
+            self._outputs,
+            log=self._log,
+            topics=(
+                self.resolve_topic_name(topics.NODE_IMAGE),
+                self.resolve_topic_name(topics.NODE_PROBE_MASK),
+                self.resolve_topic_name(topics.NODE_CAMERA_INFO),
+            ),
+            **kwargs,
+        )
+        overrides = QoSOverridingOptions.with_default_policies
+        self.create_subscription(
+            Image, topics.NODE_IMAGE, self._on_image, qos_profile_sensor_data,
+            callback_group=self._input_group, qos_overriding_options=overrides(),
+        )
+        self.create_subscription(
+            Image, topics.NODE_PROBE_MASK, self._on_mask, qos_profile_sensor_data,
+            callback_group=self._input_group, qos_overriding_options=overrides(),
+        )
+        # camera_info: a per-frame stream (best effort matches any publisher) and a latched one
+        # (transient local receives the value published once before we started).
+        self.create_subscription(
+            CameraInfo, topics.NODE_CAMERA_INFO, self._on_camera_info, qos_profile_sensor_data,
+            callback_group=self._input_group, qos_overriding_options=overrides(),
+        )
+        self.create_subscription(
+            CameraInfo, topics.NODE_CAMERA_INFO, self._on_camera_info, to_rclpy(LATCHED),
+            callback_group=self._input_group,
+        )
+        self.create_subscription(
+            PoseStamped, topics.RENDER_POSE, self._on_render_pose, 10, callback_group=self._worker_group
+        )
+        self.create_service(Trigger, topics.SRV_RESET, self._on_reset, callback_group=self._worker_group)
+        self.create_service(Trigger, topics.SRV_SAVE, self._on_save, callback_group=self._worker_group)
+        self.create_service(
+            Trigger, topics.SRV_ADD_KEYFRAME, self._on_add_keyframe, callback_group=self._worker_group
+        )
+        self.create_timer(0.1, self._on_poll, callback_group=self._timer_group)
+        self.create_timer(
+            float(self._values["diagnostics_period_s"]), self._on_diagnostics, callback_group=self._timer_group
+        )
+        self.session.start()
+        self.get_logger().info(
+            f"probe_node up: keyframe_mode={config.keyframe_mode} max_keyframes={config.selection.max_keyframes} "
+            f"device={config.device}"
+        )
+
+    # ---- plumbing ----------------------------------------------------------------------------
+    def _now_stamp(self) -> Stamp:
+        sec, nanosec = self.get_clock().now().seconds_nanoseconds()
+        return Stamp(int(sec), int(nanosec))
+
+    def _log(self, level: str, text: str) -> None:
+        logger = self.get_logger()
+        {"info": logger.info, "warn": logger.warning, "error": logger.error}.get(level, logger.info)(text)
+
+    def _emit(self, key: str, plain: dict) -> None:
+        msgtype = OUTPUT_TOPICS[key].msgtype
+        if key == "diagnostics":  # DiagnosticStatus.level is an octet: rclpy wants bytes
+            plain = {**plain, "status": [{**s, "level": bytes([s["level"]])} for s in plain["status"]]}
+        self._publishers[key].publish(fill_message(_MSG_CLASSES[msgtype], plain))
+
+    # ---- callbacks: input group --------------------------------------------------------------
+    def _on_image(self, msg: Image) -> None:
+        self.session.offer_image(msg)
+
+    def _on_mask(self, msg: Image) -> None:
+        self.session.offer_mask(msg)
+
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        self.session.offer_camera_info(msg)
+
+    # ---- callbacks: timers -------------------------------------------------------------------
+    def _on_poll(self) -> None:
+        self.session.poll()
+
+    def _on_diagnostics(self) -> None:
+        self._outputs.publish_status(self.session.status())
+
+    # ---- callbacks: worker-facing group ------------------------------------------------------
+    def _on_render_pose(self, msg: PoseStamped) -> None:
+        probe_frame = self.session.config.probe_frame
+        try:
+            stamp, frame_id, T_probe_camera = matrix_from_pose_stamped(msg)
+        except MessageConversionError as exc:
+            self.session.report_problem(InputProblem(ProblemKind.BAD_MESSAGE, topics.RENDER_POSE, None, str(exc)))
+            return
+        if frame_id not in ("", probe_frame):
+            self.session.report_problem(
+                InputProblem(
+                    ProblemKind.BAD_MESSAGE, topics.RENDER_POSE, stamp,
+                    f"frame_id {frame_id!r}, expected {probe_frame!r} (a T_probe_camera); not rendered",
+                )
+            )
+            return
+        self.session.request_render(T_probe_camera, stamp)
+
+    def _on_reset(self, request, response):
+        try:
+            response.message = self.session.request_reset().result(timeout=60.0)
+            response.success = True
+        except Exception as exc:
+            response.success, response.message = False, f"reset failed: {exc}"
+        return response
+
+    def _on_save(self, request, response):
+        directory = str(self.get_parameter("output_dir").value)
+        try:
+            path = self.session.request_save(directory).result(timeout=300.0)
+            response.success, response.message = True, f"results written to {path}"
+        except Exception as exc:
+            response.success, response.message = False, f"save to {directory} failed: {exc}"
+        return response
+
+    def _on_add_keyframe(self, request, response):
+        response.success, response.message = self.session.force_next_keyframe()
+        return response
+
+    # ---- parameters --------------------------------------------------------------------------
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        values = dict(self._values)
+        for p in params:
+            if p.name not in PARAMETERS:
+                continue  # qos_overrides.* and use_sim_time are rclpy's own
+            if PARAMETERS[p.name].read_only:
+                return SetParametersResult(successful=False, reason=f"{p.name} is fixed at start-up")
+            if type(p.value) is not type(values[p.name]):
+                return SetParametersResult(
+                    successful=False, reason=f"{p.name}: expected {type(values[p.name]).__name__}, got {p.value!r}"
+                )
+            values[p.name] = p.value
+        try:
+            config = config_from_values(values)
+        except (ConfigError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        changes = {
+            PARAMETERS[n].field: v for n, v in values.items() if v != self._values[n] and PARAMETERS[n].section != "node"
+        }
+        self._values = values
+        if changes:
+            self.session.update_config(**changes)
+            self._outputs.probe_frame = config.probe_frame
+        return SetParametersResult(successful=True)
+
+    def shutdown(self, timeout: float = 30.0) -> bool:
+        """Stop the worker and join it; True when joined."""
+        return self.session.stop(timeout)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point `probe_node`: spin with a MultiThreadedExecutor until SIGINT/SIGTERM; 0 on a clean stop."""
+    rclpy.init(args=args)
+    node: ProbeNode | None = None
+    code = 0
+    try:
+        node = ProbeNode()
+        executor = MultiThreadedExecutor(num_threads=4)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except PoseProbeError as exc:
+        print(f"probe_node: {exc}", file=sys.stderr, flush=True)
+        code = 2
+    finally:
+        if node is not None:
+            joined = node.shutdown()
+            print(f"probe_node: worker {'stopped and joined' if joined else 'did NOT stop'}", file=sys.stderr, flush=True)
+            code = code or (0 if joined else 1)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

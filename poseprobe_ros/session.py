@@ -1,0 +1,874 @@
+"""Anytime pose-probe session: paired inputs -> keyframe buffer -> one worker thread owning the pipeline -> outputs.
+
+The paper's pipeline (pose initialisation of each new view by mask alignment / PnP,
+then joint refinement of poses, probe SDF and scene) is run "anytime": a new
+keyframe gets its initial pose published within seconds, refinement then runs in
+chunks between new keyframes and re-publishes the poses and renders it improves.
+This module imports no rclpy; the node and the bag replay both drive it.
+
+Threading: `offer_*`, `poll`, `flush` and the `request_*` calls may come from any
+thread (one lock guards the input side). Exactly one worker thread owns the
+pipeline (it is not thread-safe) and calls the `SessionOutputs` sink.
+
+Drop policy: pairing buffers are bounded (see `pairing.py`). Paired frames wait
+in a queue of `queue_size` (stream mode; the oldest unforced frame is dropped when
+full) or of the remaining keyframe budget (views mode; frames past `max_keyframes`
+are dropped). With `block_when_full` (replay as fast as possible) the producer
+waits instead of dropping. Every drop is counted on the status.
+"""
+from __future__ import annotations
+
+import enum
+import threading
+import time
+import traceback
+from collections import deque
+from concurrent.futures import Future
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable, Protocol
+
+import numpy as np
+
+from msg_conventions.image import image_to_rgb8, mask_from_image
+from poseprobe_ros.core.errors import ConfigError, MessageConversionError, PoseProbeError, RegistrationError
+from poseprobe_ros.core.types import CameraIntrinsics, Frame, Stamp
+from poseprobe_ros.keyframes import Decision, KeyframeSelectionConfig, KeyframeSelector, mask_fraction
+from poseprobe_ros.pairing import InputProblem, PairedInput, PairingConfig, PairingResult, ProblemKind, StampPairer
+
+KEYFRAME_MODES = ("stream", "views")
+DEVICES = ("cpu", "cuda")
+
+
+class SessionState(str, enum.Enum):
+    """What the worker is doing (the `state` value on /diagnostics)."""
+
+    STARTING = "starting"
+    WAITING = "waiting_for_keyframes"
+    REGISTERING = "registering_keyframe"
+    REFINING = "refining"
+    IDLE = "idle"
+    SAVING = "saving"
+    ERROR = "error"
+    STOPPED = "stopped"
+
+
+@dataclass
+class SessionConfig:
+    """Behaviour of the anytime session (the node's parameters and replay's flags map onto these)."""
+
+    keyframe_mode: str = "stream"
+    """'stream': select keyframes from a live stream; 'views': every paired frame is a keyframe."""
+    device: str = "cpu"
+    """Torch device of the pipeline: 'cpu' or 'cuda'."""
+    probe_frame: str = "probe"
+    """frame_id of published poses, renders' poses and the probe mesh (the probe's centre)."""
+    max_refine_steps: int = 300
+    """Refinement steps run after the latest keyframe arrived; 0 = none, -1 = keep refining (anytime)."""
+    refine_chunk_steps: int = 20
+    """Steps per refine() call; poses and renders are re-published between chunks."""
+    min_views_to_refine: int = 2
+    """Registered keyframes needed before joint refinement starts."""
+    queue_size: int = 2
+    """Paired frames waiting for the worker in stream mode (bounded; oldest dropped)."""
+    block_when_full: bool = False
+    """Producers wait for room instead of dropping (replay as fast as possible)."""
+    selection_period_s: float = 0.25
+    """Stream mode: at most one candidate frame judged per period while refining."""
+    render_period_s: float = 5.0
+    """Least time between renders at the latest keyframe during refinement."""
+    render_scale: float = 0.5
+    """Renders are made at this fraction of the keyframe's resolution (CPU cost grows with pixels)."""
+    pose_period_s: float = 0.5
+    """Least time between pose re-publications from inside a refinement chunk."""
+    mesh_period_s: float = 10.0
+    """Least time between probe mesh (marker) publications during refinement."""
+    pose_change_deg: float = 0.01
+    """A pose is re-published when its rotation moved more than this ..."""
+    pose_change_rel: float = 1e-4
+    """... or its translation more than this fraction of its distance to the probe."""
+    pairing: PairingConfig = field(default_factory=PairingConfig)
+    """Stamp pairing buffers."""
+    selection: KeyframeSelectionConfig = field(default_factory=KeyframeSelectionConfig)
+    """Stream keyframe selection thresholds (and max_keyframes for both modes)."""
+
+    def validate(self) -> None:
+        """Raise ConfigError naming the field for an out-of-range value."""
+        if self.keyframe_mode not in KEYFRAME_MODES:
+            raise ConfigError(f"keyframe_mode: {self.keyframe_mode!r}, expected one of {KEYFRAME_MODES}")
+        if self.device not in DEVICES:
+            raise ConfigError(f"device: {self.device!r}, expected one of {DEVICES}")
+        if not self.probe_frame:
+            raise ConfigError("probe_frame: must not be empty")
+        if self.selection.max_keyframes < 1:
+            raise ConfigError(f"max_keyframes: {self.selection.max_keyframes}, expected >= 1")
+        if self.max_refine_steps < -1:
+            raise ConfigError(f"max_refine_steps: {self.max_refine_steps}, expected -1, 0 or more")
+        if self.refine_chunk_steps < 1:
+            raise ConfigError(f"refine_chunk_steps: {self.refine_chunk_steps}, expected >= 1")
+        if self.queue_size < 1:
+            raise ConfigError(f"queue_size: {self.queue_size}, expected >= 1")
+        if not 0.05 <= self.render_scale <= 1.0:
+            raise ConfigError(f"render_scale: {self.render_scale}, expected 0.05..1")
+        for name in ("selection_period_s", "render_period_s", "pose_period_s", "mesh_period_s"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name}: {getattr(self, name)}, expected >= 0")
+        if self.pairing.buffer_size < 1 or self.pairing.buffer_mb <= 0:
+            raise ConfigError("pair_buffer_size / pair_buffer_mb: expected > 0")
+        if self.pairing.pair_timeout_s <= 0 or self.pairing.camera_info_wait_s < 0:
+            raise ConfigError("pair_timeout_s > 0 and camera_info_wait_s >= 0 expected")
+
+
+@dataclass
+class KeyframePose:
+    """One keyframe's current pose estimate, as published on ~/camera_pose."""
+
+    index: int
+    stamp: Stamp
+    T_probe_camera: np.ndarray  # [4,4]
+    camera_frame_id: str
+    refined: bool
+    """False for the initial (mask alignment / PnP) pose, True once refinement moved it."""
+    iteration: int
+
+
+@dataclass
+class RenderOutput:
+    """A render of the scene model at a pose: colour, depth and the intrinsics used."""
+
+    stamp: Stamp
+    T_probe_camera: np.ndarray  # [4,4]
+    rgb: np.ndarray  # [h,w,3] uint8
+    depth: np.ndarray  # [h,w] float32, z along the optical axis
+    camera: CameraIntrinsics
+    camera_frame_id: str
+    reason: str
+    """'keyframe' (latest keyframe) or 'request' (~/render_pose)."""
+
+
+@dataclass
+class SessionStatus:
+    """Snapshot for /diagnostics."""
+
+    state: str
+    level: int
+    """0 OK, 1 WARN (bad input seen recently), 2 ERROR (worker error)."""
+    message: str
+    keyframes: int
+    registered: int
+    iteration: int
+    losses: dict
+    last_error: str
+    last_problem: str
+    last_rejection: str
+    counters: dict
+    latency_first_pose_s: list
+    latency_refined_s: list
+
+
+class SessionOutputs(Protocol):
+    """Where the session's results go (the node's publishers, the replay's bag writer)."""
+
+    def publish_pose(self, pose: KeyframePose) -> None: ...
+    def publish_keyframe_poses(self, poses: list[KeyframePose]) -> None: ...
+    def publish_render(self, render: RenderOutput) -> None: ...
+    def publish_mesh(self, verts: np.ndarray, faces: np.ndarray) -> None: ...
+    def publish_status(self, status: SessionStatus) -> None: ...
+
+
+@dataclass
+class _Keyframe:
+    index: int
+    frame: Frame
+    arrival_mono_ns: int
+    estimate: Any = None
+    published_T: np.ndarray | None = None
+    first_pose_s: float | None = None
+    refined_s: float | None = None
+
+
+@dataclass
+class _Queued:
+    frame: Frame
+    arrival_mono_ns: int
+    forced: bool
+
+
+def default_pipeline_factory(config: SessionConfig):
+    """The real method: `core.pipeline.PoseProbePipeline` on `config.device`."""
+    from poseprobe_ros.core.pipeline import PipelineConfig, PoseProbePipeline
+
+    return PoseProbePipeline(PipelineConfig(device=config.device))
+
+
+def frame_from_pair(pair: PairedInput, image_topic: str = "image", mask_topic: str = "probe_mask") -> Frame:
+    """Convert a raw pair to a Frame; MessageConversionError names topic and stamp."""
+    try:
+        rgb = image_to_rgb8(pair.image)
+    except MessageConversionError as exc:
+        raise MessageConversionError(f"{image_topic} @ {pair.stamp}: {exc}") from None
+    try:
+        mask = mask_from_image(pair.mask)
+    except MessageConversionError as exc:
+        raise MessageConversionError(f"{mask_topic} @ {pair.stamp}: {exc}") from None
+    frame_id = str(getattr(getattr(pair.image, "header", None), "frame_id", "") or "")
+    if not frame_id and isinstance(pair.image, dict):
+        frame_id = str(pair.image.get("header", {}).get("frame_id", ""))
+    return Frame(stamp=pair.stamp, rgb=rgb, mask=mask, camera=pair.camera, frame_id=frame_id or "camera_optical_frame")
+
+
+def scaled_camera(camera: CameraIntrinsics, scale: float) -> CameraIntrinsics:
+    """Intrinsics of the same camera at `scale` x the resolution (pixel centres kept: OpenCV convention)."""
+    if scale == 1.0:
+        return camera
+    w, h = max(1, round(camera.width * scale)), max(1, round(camera.height * scale))
+    sx, sy = w / camera.width, h / camera.height
+    K = np.asarray(camera.K, dtype=np.float64).copy()
+    K[0, :] *= sx
+    K[1, :] *= sy
+    K[0, 2] = (camera.K[0, 2] + 0.5) * sx - 0.5
+    K[1, 2] = (camera.K[1, 2] + 0.5) * sy - 0.5
+    return CameraIntrinsics(K=K, width=w, height=h, D=camera.D, distortion_model=camera.distortion_model)
+
+
+def pose_moved(T_old: np.ndarray | None, T_new: np.ndarray, max_deg: float, max_rel: float) -> bool:
+    """Whether T_new differs from T_old by more than `max_deg` rotation or `max_rel` relative translation."""
+    if T_old is None:
+        return True
+    dR = T_old[:3, :3].T @ T_new[:3, :3]
+    angle = np.degrees(np.arccos(np.clip((np.trace(dR) - 1.0) / 2.0, -1.0, 1.0)))
+    scale = max(np.linalg.norm(T_old[:3, 3]), 1e-9)
+    return bool(angle > max_deg or np.linalg.norm(T_new[:3, 3] - T_old[:3, 3]) > max_rel * scale)
+
+
+class ProbeSession:
+    """Keyframe buffer + worker thread + outputs around one pose-probe pipeline.
+
+    Args:
+        config: behaviour (validated here).
+        outputs: the sink for poses, renders, mesh and status (called from the worker thread,
+            and for status also from the thread offering input).
+        pipeline_factory: builds the pipeline inside the worker thread; the default is the real method.
+        log: `log(level, text)` with level 'info', 'warn' or 'error'.
+        topics: names used in problem messages (image, probe_mask, camera_info).
+    """
+
+    def __init__(
+        self,
+        config: SessionConfig,
+        outputs: SessionOutputs,
+        pipeline_factory: Callable[[SessionConfig], Any] = default_pipeline_factory,
+        log: Callable[[str, str], None] | None = None,
+        topics: tuple[str, str, str] = ("image", "probe_mask", "camera_info"),
+    ) -> None:
+        config.validate()
+        self.config = config
+        self._outputs = outputs
+        self._factory = pipeline_factory
+        self._log = log or (lambda level, text: None)
+        self._topics = topics
+        self._pairer = StampPairer(config.pairing, *topics)
+        self._selector = KeyframeSelector(config.selection)
+        self._lock = threading.RLock()  # input side: pairer, queue, counters, status fields
+        self._wake = threading.Condition(self._lock)
+        self._queue: deque[_Queued] = deque()
+        self._commands: deque[tuple[str, Any, Future]] = deque()
+        self._render_request: tuple[np.ndarray, Stamp] | None = None
+        self._force_next = False
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        # Worker-owned state.
+        self._pipeline = None
+        self._keyframes: list[_Keyframe] = []
+        self._steps_since_keyframe = 0
+        self._refine_paused = False
+        self._busy = False
+        self._last_selection = 0.0
+        self._last_render = 0.0
+        self._last_mesh = 0.0
+        self._last_pose_pub = 0.0
+        self._mesh_dirty = False
+        # Status fields (under the lock).
+        self._state = SessionState.STARTING
+        self._iteration = 0
+        self._losses: dict = {}
+        self._last_error = ""
+        self._last_problem = ""
+        self._last_problem_mono = 0.0
+        self._last_rejection = ""
+        self._counters: dict[str, int] = {
+            "frames_paired": 0,
+            "dropped_unpaired": 0,
+            "dropped_queue_full": 0,
+            "dropped_keyframes_full": 0,
+            "rejected_frames": 0,
+            "registration_failed": 0,
+            "worker_errors": 0,
+            "resets": 0,
+        }
+        for kind in ProblemKind:
+            self._counters[f"bad_input_{kind.value}"] = 0
+        self._last_status_pub = 0.0
+
+    # ---- lifecycle ---------------------------------------------------------------------------
+    def start(self) -> None:
+        """Start the worker thread (it builds the pipeline first)."""
+        if self._thread is not None:
+            return
+        self._thread = threading.Thread(target=self._run, name="poseprobe-worker", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 30.0) -> bool:
+        """Ask the worker to stop (interrupting refinement) and join it; True when it has exited."""
+        self._stop.set()
+        with self._wake:
+            self._wake.notify_all()
+        if self._thread is None:
+            return True
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+    @property
+    def worker_alive(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    # ---- input side (any thread) -------------------------------------------------------------
+    def offer_image(self, msg: Any, now_ns: int | None = None) -> None:
+        self._handle(lambda now: self._pairer.add_image(msg, now), now_ns)
+
+    def offer_mask(self, msg: Any, now_ns: int | None = None) -> None:
+        self._handle(lambda now: self._pairer.add_mask(msg, now), now_ns)
+
+    def offer_camera_info(self, msg: Any, now_ns: int | None = None) -> None:
+        self._handle(lambda now: self._pairer.add_camera_info(msg, now), now_ns)
+
+    def poll(self, now_ns: int | None = None) -> None:
+        """Let pairing timeouts act (the node calls this from a timer)."""
+        self._handle(lambda now: self._pairer.poll(now), now_ns)
+
+    def flush(self, now_ns: int | None = None) -> None:
+        """End of input (replay): release what can still pair, report what cannot."""
+        self._handle(lambda now: self._pairer.flush(now), now_ns)
+
+    def report_problem(self, problem: InputProblem) -> None:
+        """Count and show a bad-input problem found outside the pairing (e.g. a bad ~/render_pose)."""
+        with self._lock:
+            self._note_problem(problem)
+        self._publish_status(force=True)
+
+    def _handle(self, step: Callable[[int], PairingResult], now_ns: int | None) -> None:
+        now = time.monotonic_ns() if now_ns is None else int(now_ns)
+        with self._lock:
+            result = step(now)
+            self._counters["dropped_unpaired"] = self._pairer.dropped_unpaired
+            for problem in result.problems:
+                self._note_problem(problem)
+        for pair in result.ready:
+            self._accept_pair(pair)
+        if result.problems:
+            self._publish_status(force=True)
+
+    def _note_problem(self, problem: InputProblem) -> None:
+        self._counters[f"bad_input_{problem.kind.value}"] += 1
+        self._last_problem = problem.line()
+        self._last_problem_mono = time.monotonic()
+        self._log("warn", problem.line())
+
+    def _accept_pair(self, pair: PairedInput) -> None:
+        try:
+            frame = frame_from_pair(pair, self._topics[0], self._topics[1])
+        except MessageConversionError as exc:
+            kind = ProblemKind.WRONG_ENCODING if "encoding" in str(exc) else ProblemKind.BAD_MESSAGE
+            topic = self._topics[1] if str(exc).startswith(self._topics[1]) else self._topics[0]
+            self.report_problem(InputProblem(kind, topic, pair.stamp, str(exc).split(": ", 1)[-1] + "; frame dropped"))
+            return
+        if not frame.mask.any():
+            self.report_problem(
+                InputProblem(ProblemKind.EMPTY_MASK, self._topics[1], pair.stamp, "mask has no probe pixels; frame dropped")
+            )
+            return
+        arrival = time.monotonic_ns()
+        with self._wake:
+            self._counters["frames_paired"] += 1
+            forced = self._force_next
+            self._force_next = False
+            item = _Queued(frame, arrival, forced)
+            if self.config.keyframe_mode == "views":
+                room = self.config.selection.max_keyframes - len(self._keyframes) - len(self._queue) - self._busy
+                if room <= 0 and not self.config.block_when_full:
+                    self._counters["dropped_keyframes_full"] += 1
+                    return
+                capacity = max(1, self.config.selection.max_keyframes)
+            else:
+                if len(self._keyframes) >= self.config.selection.max_keyframes:
+                    self._counters["dropped_keyframes_full"] += 1
+                    return
+                capacity = self.config.queue_size
+            if self.config.block_when_full:
+                while len(self._queue) >= capacity and not self._stop.is_set():
+                    self._wake.wait(0.05)
+            else:
+                while len(self._queue) >= capacity:
+                    # Latest wins: drop the oldest unforced frame (a forced one survives).
+                    victim = next((q for q in self._queue if not q.forced), self._queue[0])
+                    self._queue.remove(victim)
+                    self._counters["dropped_queue_full"] += 1
+            self._queue.append(item)
+            self._wake.notify_all()
+
+    # ---- requests (any thread) ---------------------------------------------------------------
+    def request_reset(self) -> Future:
+        """Forget keyframes and the model, clear errors; the Future resolves to a message."""
+        return self._command("reset", None)
+
+    def request_save(self, directory: str | Path, evaluation: Callable | None = None) -> Future:
+        """Write the results folder into `directory` (atomically); the Future resolves to the written path."""
+        return self._command("save", (Path(directory), evaluation))
+
+    def request_render(self, T_probe_camera: np.ndarray, stamp: Stamp) -> None:
+        """Render at a pose (latest request wins) with the latest keyframe's intrinsics."""
+        with self._wake:
+            self._render_request = (np.asarray(T_probe_camera, dtype=np.float64), stamp)
+            self._wake.notify_all()
+
+    def force_next_keyframe(self) -> tuple[bool, str]:
+        """The next paired frame becomes a keyframe, whatever the selection says."""
+        with self._wake:
+            if len(self._keyframes) >= self.config.selection.max_keyframes:
+                return False, f"max_keyframes ({self.config.selection.max_keyframes}) reached; call ~/reset first"
+            self._force_next = True
+        return True, "the next paired frame will be added as a keyframe"
+
+    def update_config(self, **changes) -> None:
+        """Change settings at run time (validated); device changes apply at the next reset."""
+        selection = {k: changes.pop(k) for k in list(changes) if hasattr(self.config.selection, k)}
+        pairing = {k: changes.pop(k) for k in list(changes) if hasattr(self.config.pairing, k)}
+        new = replace(
+            self.config,
+            selection=replace(self.config.selection, **selection),
+            pairing=replace(self.config.pairing, **pairing),
+            **changes,
+        )
+        new.validate()
+        with self._wake:
+            self.config = new
+            self._selector.config = new.selection
+            self._pairer.config = new.pairing
+            self._wake.notify_all()
+
+    def _command(self, name: str, payload: Any) -> Future:
+        future: Future = Future()
+        with self._wake:
+            if self._stop.is_set():
+                future.set_exception(PoseProbeError("session is stopping"))
+                return future
+            self._commands.append((name, payload, future))
+            self._wake.notify_all()
+        return future
+
+    # ---- status ------------------------------------------------------------------------------
+    def status(self) -> SessionStatus:
+        with self._lock:
+            warn_recent = bool(self._last_problem) and time.monotonic() - self._last_problem_mono < 10.0
+            level = 2 if self._state == SessionState.ERROR else (1 if warn_recent else 0)
+            registered = sum(1 for k in self._keyframes if k.estimate is not None and k.estimate.registered)
+            message = self._state.value
+            if self._state == SessionState.ERROR and self._last_error:
+                message += f": {self._last_error}"
+            elif warn_recent:
+                message += f"; bad input: {self._last_problem}"
+            return SessionStatus(
+                state=self._state.value,
+                level=level,
+                message=message,
+                keyframes=len(self._keyframes),
+                registered=registered,
+                iteration=self._iteration,
+                losses=dict(self._losses),
+                last_error=self._last_error,
+                last_problem=self._last_problem,
+                last_rejection=self._last_rejection,
+                counters=dict(self._counters),
+                latency_first_pose_s=[k.first_pose_s for k in self._keyframes],
+                latency_refined_s=[k.refined_s for k in self._keyframes],
+            )
+
+    def _publish_status(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last_status_pub < 0.5:
+            return
+        if force and now - self._last_status_pub < 0.05:
+            return  # at most 20 Hz even under a flood of bad input
+        self._last_status_pub = now
+        try:
+            self._outputs.publish_status(self.status())
+        except Exception as exc:  # a sink failure must not kill the caller's thread
+            self._log("error", f"publishing status failed: {type(exc).__name__}: {exc}")
+
+    def _set_state(self, state: SessionState) -> None:
+        with self._lock:
+            changed = state != self._state
+            self._state = state
+        if changed:
+            self._publish_status(force=True)
+
+    def wait_until_settled(self, timeout: float | None = None, poll_s: float = 0.05) -> bool:
+        """Block until no frame or command is waiting and refinement has used its budget (replay end)."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while deadline is None or time.monotonic() < deadline:
+            with self._lock:
+                settled = (
+                    not self._queue
+                    and not self._commands
+                    and self._render_request is None
+                    and not self._busy
+                    and not self._wants_refinement()
+                    and self._state not in (SessionState.STARTING,)
+                )
+            if settled or not self.worker_alive:
+                return settled
+            time.sleep(poll_s)
+        return False
+
+    # ---- worker ------------------------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            import torch
+
+            torch.set_flush_denormal(True)  # per thread: denormals slow Softplus backward ~80x
+        except ImportError:
+            pass
+        self._build_pipeline()
+        while not self._stop.is_set():
+            task = self._next_task()
+            if task is None:
+                continue
+            kind, payload = task
+            try:
+                with self._lock:
+                    self._busy = True
+                if kind == "command":
+                    self._run_command(*payload)
+                elif kind == "frame":
+                    self._add_keyframe(payload)
+                elif kind == "render":
+                    self._render_at(*payload, reason="request")
+                elif kind == "refine":
+                    self._refine_chunk()
+            except Exception as exc:  # keep serving: report, pause what failed, wait for reset/new input
+                self._fail(kind, exc)
+            finally:
+                with self._wake:
+                    self._busy = False
+                    self._wake.notify_all()
+        self._set_state(SessionState.STOPPED)
+
+    def _build_pipeline(self) -> None:
+        try:
+            self._pipeline = self._factory(self.config)
+        except Exception as exc:
+            self._pipeline = None
+            self._fail("building the pipeline", exc)
+            return
+        self._set_state(SessionState.WAITING)
+
+    def _fail(self, where: str, exc: BaseException) -> None:
+        text = f"{where}: {type(exc).__name__}: {exc}"
+        with self._lock:
+            self._last_error = text
+            self._counters["worker_errors"] += 1
+            self._refine_paused = True
+            self._state = SessionState.ERROR
+        self._log("error", text + "\n" + "".join(traceback.format_exception(exc)).rstrip())
+        self._publish_status(force=True)
+
+    def _frames_due(self) -> bool:
+        if not self._queue:
+            return False
+        if self.config.keyframe_mode == "views" or not self._wants_refinement():
+            return True
+        return time.monotonic() - self._last_selection >= self.config.selection_period_s
+
+    def _wants_refinement(self) -> bool:
+        if self._pipeline is None or self._refine_paused:
+            return False
+        registered = sum(1 for k in self._keyframes if k.estimate is not None and k.estimate.registered)
+        if registered < self.config.min_views_to_refine:
+            return False
+        budget = self.config.max_refine_steps
+        return budget < 0 or self._steps_since_keyframe < budget
+
+    def _next_task(self):
+        with self._wake:
+            while not self._stop.is_set():
+                if self._commands:
+                    return "command", self._commands.popleft()
+                if self._pipeline is not None and self._frames_due():
+                    return "frame", self._queue.popleft()
+                if self._pipeline is not None and self._render_request is not None and self._keyframes:
+                    request, self._render_request = self._render_request, None
+                    return "render", request
+                if self._wants_refinement():
+                    return "refine", None
+                if self._pipeline is not None and self._state not in (SessionState.ERROR, SessionState.WAITING):
+                    self._state = SessionState.IDLE if self._keyframes else SessionState.WAITING
+                self._wake.wait(0.1)
+        return None
+
+    def _interrupt(self) -> bool:
+        """should_stop for refine(): stop, a command, a render request or a due frame wins over refining."""
+        return (
+            self._stop.is_set()
+            or bool(self._commands)
+            or (self._render_request is not None)
+            or self._frames_due()
+        )
+
+    def _run_command(self, name: str, payload: Any, future: Future) -> None:
+        try:
+            if name == "reset":
+                result = self._reset()
+            elif name == "save":
+                result = self._save(*payload)
+            else:
+                raise PoseProbeError(f"unknown command {name!r}")
+        except Exception as exc:
+            future.set_exception(exc)
+            if not isinstance(exc, PoseProbeError):
+                raise
+            self._log("error", f"{name} failed: {exc}")
+        else:
+            future.set_result(result)
+
+    def _reset(self) -> str:
+        with self._wake:
+            self._queue.clear()
+            self._pairer.clear()
+            self._render_request = None
+            self._force_next = False
+            self._keyframes = []
+            self._steps_since_keyframe = 0
+            self._refine_paused = False
+            self._iteration = 0
+            self._losses = {}
+            self._last_error = ""
+            self._last_problem = ""
+            self._last_rejection = ""
+            self._counters["resets"] += 1
+        self._selector.reset()
+        if self._pipeline is None:
+            self._build_pipeline()
+        else:
+            self._pipeline.reset()
+        if self._pipeline is None:
+            return f"reset: pipeline still unavailable ({self._last_error})"
+        self._set_state(SessionState.WAITING)
+        self._publish_keyframe_poses()
+        return "reset: keyframes and model cleared"
+
+    def _add_keyframe(self, item: _Queued) -> None:
+        cfg = self.config
+        frame = item.frame
+        self._last_selection = time.monotonic()
+        if len(self._keyframes) >= cfg.selection.max_keyframes:
+            with self._lock:
+                self._counters["dropped_keyframes_full"] += 1
+            return
+        decision: Decision | None = None
+        if cfg.keyframe_mode == "stream":
+            decision = self._selector.consider(frame.rgb, frame.mask, frame.camera, force=item.forced)
+            if not decision.accept:
+                with self._lock:
+                    self._counters["rejected_frames"] += 1
+                    self._last_rejection = f"{frame.stamp}: {decision.reason}"
+                if decision.reason.startswith("probe not visible"):
+                    self.report_problem(
+                        InputProblem(ProblemKind.PROBE_NOT_VISIBLE, self._topics[1], frame.stamp, decision.reason)
+                    )
+                return
+        elif mask_fraction(frame.mask) < cfg.selection.min_mask_fraction and not item.forced:
+            self.report_problem(
+                InputProblem(
+                    ProblemKind.PROBE_NOT_VISIBLE,
+                    self._topics[1],
+                    frame.stamp,
+                    f"probe covers {mask_fraction(frame.mask):.4f} of the image "
+                    f"(< min_mask_fraction {cfg.selection.min_mask_fraction:g}); frame not used as a keyframe",
+                )
+            )
+            return
+        self._set_state(SessionState.REGISTERING)
+        try:
+            estimate = self._pipeline.add_view(frame)
+        except RegistrationError as exc:
+            with self._lock:
+                self._counters["registration_failed"] += 1
+                self._last_rejection = f"{frame.stamp}: registration failed: {exc}"
+            self._log("warn", f"keyframe {frame.stamp} not registered: {exc}")
+            self._publish_status(force=True)
+            return
+        if decision is not None:
+            self._selector.commit(decision)
+        record = _Keyframe(len(self._keyframes), frame, item.arrival_mono_ns, estimate)
+        with self._lock:
+            self._keyframes.append(record)
+            self._steps_since_keyframe = 0
+            self._refine_paused = False
+            if self._state == SessionState.ERROR:
+                self._last_error = ""
+        if not estimate.registered:
+            self._log("warn", f"keyframe {frame.stamp} kept but not registered yet: {estimate.reason}")
+        self._log("info", f"keyframe {record.index} @ {frame.stamp}: {estimate.reason or 'registered'}")
+        self._sync_estimates(self._pipeline.estimates(), refined=False)
+        self._mesh_dirty = True
+        self._set_state(SessionState.REFINING if self._wants_refinement() else SessionState.IDLE)
+        self._publish_status(force=True)
+
+    def _sync_estimates(self, estimates: list, refined: bool) -> None:
+        """Publish every keyframe pose that is new or moved; keep latency records."""
+        now = time.monotonic_ns()
+        by_stamp = {e.stamp: e for e in estimates}
+        changed: list[KeyframePose] = []
+        for kf in self._keyframes:
+            est = by_stamp.get(kf.frame.stamp)
+            if est is None:
+                continue
+            kf.estimate = est
+            if not est.registered or est.T_probe_camera is None:
+                continue
+            T = np.asarray(est.T_probe_camera, dtype=np.float64)
+            if not pose_moved(kf.published_T, T, self.config.pose_change_deg, self.config.pose_change_rel):
+                continue
+            was_published = kf.published_T is not None
+            kf.published_T = T.copy()
+            elapsed = (now - kf.arrival_mono_ns) / 1e9
+            if kf.first_pose_s is None:
+                kf.first_pose_s = elapsed
+            elif refined:
+                kf.refined_s = elapsed
+            changed.append(
+                KeyframePose(kf.index, kf.frame.stamp, T, kf.frame.frame_id, refined and was_published, self._iteration)
+            )
+        for pose in changed:
+            self._outputs.publish_pose(pose)
+        if changed:
+            self._publish_keyframe_poses()
+
+    def _publish_keyframe_poses(self) -> None:
+        poses = [
+            KeyframePose(k.index, k.frame.stamp, k.published_T, k.frame.frame_id, False, self._iteration)
+            for k in self._keyframes
+            if k.published_T is not None
+        ]
+        self._outputs.publish_keyframe_poses(poses)
+
+    def _on_progress(self, estimates: list, info: dict) -> None:
+        with self._lock:
+            step = info.get("iteration", info.get("step"))
+            if isinstance(step, (int, np.integer)):
+                self._iteration = int(step)
+            losses = info.get("losses")
+            if isinstance(losses, dict):
+                self._losses = {str(k): float(v) for k, v in losses.items()}
+        if time.monotonic() - self._last_pose_pub >= self.config.pose_period_s:
+            self._last_pose_pub = time.monotonic()
+            self._sync_estimates(estimates, refined=True)
+        self._publish_status()
+
+    def _refine_chunk(self) -> None:
+        cfg = self.config
+        steps = cfg.refine_chunk_steps
+        if cfg.max_refine_steps >= 0:
+            steps = min(steps, cfg.max_refine_steps - self._steps_since_keyframe)
+        self._set_state(SessionState.REFINING)
+        before = self._iteration
+        counted = {"n": 0}
+
+        def on_progress(estimates, info):
+            counted["n"] += 1
+            self._on_progress(estimates, info)
+
+        result = self._pipeline.refine(max_steps=steps, should_stop=self._interrupt, on_progress=on_progress)
+        done = self._steps_done(result, before, counted["n"], steps)
+        with self._lock:
+            self._steps_since_keyframe += done
+            if done == 0 and not self._interrupt():
+                self._refine_paused = True  # converged: nothing left to do until a new keyframe
+        self._sync_estimates(self._pipeline.estimates(), refined=True)
+        self._mesh_dirty = True
+        now = time.monotonic()
+        last_step = not self._wants_refinement()
+        if now - self._last_render >= cfg.render_period_s or last_step:
+            self._render_latest()
+        if now - self._last_mesh >= cfg.mesh_period_s or last_step:
+            self._publish_mesh()
+        self._publish_status(force=last_step)
+
+    def _steps_done(self, result: Any, before: int, progress_calls: int, asked: int) -> int:
+        """Steps the last refine() ran: from its return value / info when it says, else what was asked."""
+        if isinstance(result, (int, np.integer)) and not isinstance(result, bool):
+            return int(result)
+        if isinstance(result, dict) and isinstance(result.get("steps"), (int, np.integer)):
+            return int(result["steps"])
+        if self._iteration > before:
+            return self._iteration - before
+        return asked if not self._interrupt() else max(progress_calls, 0)
+
+    def _latest_registered(self) -> _Keyframe | None:
+        for kf in reversed(self._keyframes):
+            if kf.published_T is not None:
+                return kf
+        return None
+
+    def _render_latest(self) -> None:
+        kf = self._latest_registered()
+        if kf is None:
+            return
+        self._last_render = time.monotonic()
+        self._render(kf.published_T, kf.frame.stamp, kf.frame.camera, kf.frame.frame_id, "keyframe")
+
+    def _render_at(self, T_probe_camera: np.ndarray, stamp: Stamp, reason: str) -> None:
+        kf = self._keyframes[-1]
+        self._render(T_probe_camera, stamp, kf.frame.camera, kf.frame.frame_id, reason)
+
+    def _render(self, T: np.ndarray, stamp: Stamp, camera: CameraIntrinsics, frame_id: str, reason: str) -> None:
+        cam = scaled_camera(camera, self.config.render_scale)
+        rgb, depth = self._pipeline.render(np.asarray(T, dtype=np.float64), cam)
+        self._outputs.publish_render(
+            RenderOutput(stamp, np.asarray(T), np.asarray(rgb), np.asarray(depth, np.float32), cam, frame_id, reason)
+        )
+
+    def _publish_mesh(self) -> None:
+        if not self._mesh_dirty:
+            return
+        self._last_mesh = time.monotonic()
+        self._mesh_dirty = False
+        verts, faces = self._pipeline.probe_mesh()
+        self._outputs.publish_mesh(np.asarray(verts), np.asarray(faces))
+
+    # ---- results -----------------------------------------------------------------------------
+    def keyframe_frames(self) -> list[Frame]:
+        """The keyframes' input frames, in order (worker-owned; read after the worker settled)."""
+        return [k.frame for k in self._keyframes]
+
+    def _save(self, directory: Path, evaluation: Callable | None) -> Path:
+        from poseprobe_ros import results as results_io
+
+        if self._pipeline is None:
+            raise PoseProbeError(f"save to {directory}: no pipeline (last error: {self._last_error})")
+        self._set_state(SessionState.SAVING)
+        try:
+            path = results_io.write_session_results(
+                directory,
+                pipeline=self._pipeline,
+                frames=self.keyframe_frames(),
+                evaluation=evaluation,
+                latency={
+                    "first_pose_s": [k.first_pose_s for k in self._keyframes],
+                    "refined_pose_s": [k.refined_s for k in self._keyframes],
+                },
+            )
+        finally:
+            self._set_state(SessionState.IDLE if self._keyframes else SessionState.WAITING)
+        self._log("info", f"results written to {path}")
+        return path

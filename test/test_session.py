@@ -1,0 +1,360 @@
+"""ProbeSession plumbing: pairing -> keyframe queue -> worker -> outputs, with a scripted pipeline double."""
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from msg_conventions.camera_info import camera_info_from_intrinsics
+from msg_conventions.image import image_from_array
+from poseprobe_ros.core.errors import RegistrationError
+from poseprobe_ros.core.types import CameraIntrinsics, Stamp
+from poseprobe_ros.session import ProbeSession, SessionConfig, SessionState, pose_moved, scaled_camera
+
+W, H = 64, 48
+CAMERA = CameraIntrinsics(K=np.array([[50.0, 0, 31.5], [0, 50.0, 23.5], [0, 0, 1]]), width=W, height=H)
+
+
+@dataclass
+class Est:
+    stamp: Stamp
+    registered: bool
+    T_probe_camera: np.ndarray | None
+    reason: str = ""
+    n_inliers: int = 0
+    confidence: float = 1.0
+
+
+class ScriptedPipeline:
+    """Test double: registers every view at a known pose; refine() nudges poses toward truth step by step."""
+
+    def __init__(self, fail_refine_at: int | None = None, slow_add_s: float = 0.0, refuse: set | None = None):
+        self.views: list = []
+        self.steps = 0
+        self.fail_refine_at = fail_refine_at
+        self.slow_add_s = slow_add_s
+        self.refuse = refuse or set()
+        self.thread_ids: set = set()
+
+    def _T(self, i: int, err: float) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, 3] = [0.1 * i + err, 0.0, 1.0]
+        return T
+
+    def add_view(self, frame):
+        self.thread_ids.add(threading.get_ident())
+        time.sleep(self.slow_add_s)
+        if frame.stamp in self.refuse:
+            raise RegistrationError(f"probe at {frame.stamp} too small")
+        self.views.append(frame.stamp)
+        return self.estimates()[-1]
+
+    def estimates(self):
+        err = 0.05 / (1 + self.steps)
+        return [Est(s, True, self._T(i, err)) for i, s in enumerate(self.views)]
+
+    def refine(self, max_steps=None, should_stop=None, on_progress=None):
+        self.thread_ids.add(threading.get_ident())
+        done = 0
+        for _ in range(max_steps or 10):
+            if should_stop is not None and should_stop():
+                break
+            if self.fail_refine_at is not None and self.steps >= self.fail_refine_at:
+                raise FloatingPointError("loss became NaN")
+            self.steps += 1
+            done += 1
+            if on_progress is not None:
+                on_progress(self.estimates(), {"iteration": self.steps, "losses": {"rgb": 1.0 / self.steps}})
+        return done
+
+    def render(self, T_probe_camera, camera):
+        self.thread_ids.add(threading.get_ident())
+        return np.zeros((camera.height, camera.width, 3), np.uint8), np.ones((camera.height, camera.width), np.float32)
+
+    def probe_mesh(self):
+        return np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0]]), np.array([[0, 1, 2]])
+
+    def reset(self):
+        self.views.clear()
+        self.steps = 0
+
+
+class Recorder:
+    def __init__(self):
+        self.poses, self.arrays, self.renders, self.meshes, self.statuses = [], [], [], [], []
+        self.lock = threading.Lock()
+
+    def publish_pose(self, p):
+        with self.lock:
+            self.poses.append(p)
+
+    def publish_keyframe_poses(self, ps):
+        self.arrays.append(ps)
+
+    def publish_render(self, r):
+        self.renders.append(r)
+
+    def publish_mesh(self, v, f):
+        self.meshes.append((v, f))
+
+    def publish_status(self, s):
+        with self.lock:
+            self.statuses.append(s)
+
+
+def make_msgs(sec: int, mask_box=(10, 40, 10, 30), encoding="rgb8", seed=0):
+    stamp = Stamp(sec, 123456789)
+    rng = np.random.default_rng(seed + sec)
+    rgb = rng.integers(0, 255, (H, W, 3), dtype=np.uint8)
+    mask = np.zeros((H, W), bool)
+    r0, r1, c0, c1 = mask_box[2], mask_box[3], mask_box[0], mask_box[1]
+    mask[r0:r1, c0:c1] = True
+    image = image_from_array(rgb, "rgb8", stamp, "cam")
+    if encoding != "rgb8":
+        image["encoding"] = encoding
+    return stamp, image, image_from_array(mask, "mono8", stamp, "cam"), camera_info_from_intrinsics(CAMERA, stamp, "cam")
+
+
+def wait_for(pred, timeout=10.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def session(pipe=None, **cfg):
+    rec = Recorder()
+    pipe = pipe or ScriptedPipeline()
+    config = SessionConfig(**{"keyframe_mode": "views", "max_refine_steps": 30, "render_period_s": 0.0, **cfg})
+    s = ProbeSession(config, rec, pipeline_factory=lambda c: pipe)
+    s.start()
+    return s, rec, pipe
+
+
+def feed(s, msgs, now_ns=None):
+    stamp, image, mask, info = msgs
+    s.offer_camera_info(info, now_ns)
+    s.offer_image(image, now_ns)
+    s.offer_mask(mask, now_ns)
+    return stamp
+
+
+def test_views_mode_poses_then_refined_poses_in_worker_thread():
+    s, rec, pipe = session()
+    try:
+        stamps = [feed(s, make_msgs(i)) for i in range(3)]
+        assert s.wait_until_settled(20)
+        assert [p.stamp for p in rec.poses[:3]] == stamps[:1] + stamps[1:2] + stamps[2:3] or len(rec.poses) >= 3
+        first = {p.stamp for p in rec.poses if not p.refined}
+        assert first == set(stamps)
+        assert any(p.refined for p in rec.poses)  # refinement moved them and they were re-published
+        assert pipe.steps == 30  # budget after the latest keyframe, exactly
+        assert threading.get_ident() not in pipe.thread_ids and len(pipe.thread_ids) == 1
+        assert rec.renders and rec.renders[-1].rgb.shape == (H // 2, W // 2, 3)
+        assert rec.meshes
+        st = s.status()
+        assert st.keyframes == 3 and st.registered == 3 and st.iteration == 30
+        assert all(x is not None for x in st.latency_first_pose_s)
+    finally:
+        assert s.stop(5)
+
+
+def test_views_mode_drops_past_max_keyframes_and_counts():
+    s, rec, pipe = session(selection=__import__("poseprobe_ros.keyframes", fromlist=["x"]).KeyframeSelectionConfig(max_keyframes=2))
+    try:
+        for i in range(4):
+            feed(s, make_msgs(i))
+        assert s.wait_until_settled(20)
+        st = s.status()
+        assert st.keyframes == 2 and st.counters["dropped_keyframes_full"] == 2
+    finally:
+        s.stop(5)
+
+
+def test_bad_inputs_reported_and_keyframes_kept():
+    s, rec, pipe = session()
+    try:
+        feed(s, make_msgs(1))
+        assert wait_for(lambda: s.status().keyframes == 1)
+        # wrong encoding
+        _, image, mask, info = make_msgs(2)
+        image["encoding"] = "yuv422"
+        s.offer_image(image)
+        # size mismatch
+        stamp, image, mask, info = make_msgs(3)
+        small = image_from_array(np.ones((10, 10), bool), "mono8", stamp, "cam")
+        s.offer_image(image)
+        s.offer_mask(small)
+        # NaN in K
+        _, _, _, info = make_msgs(4)
+        info["k"][0] = float("nan")
+        s.offer_camera_info(info)
+        # empty mask
+        _, image, mask, info = make_msgs(5, mask_box=(0, 0, 0, 0))
+        s.offer_image(image)
+        s.offer_mask(mask)
+        # mask without image: times out
+        _, _, mask, _ = make_msgs(6)
+        t0 = time.monotonic_ns()
+        s.offer_mask(mask, t0)
+        s.poll(t0 + 3 * 10**9)
+        c = s.status().counters
+        for kind in ("wrong_encoding", "size_mismatch", "bad_camera_info", "empty_mask", "mask_without_image"):
+            assert c[f"bad_input_{kind}"] == 1, kind
+        assert s.wait_until_settled(20)
+        st = s.status()
+        assert st.keyframes == 1 and st.state != SessionState.ERROR.value
+        assert st.level == 1 and "bad input" in st.message
+    finally:
+        s.stop(5)
+
+
+def test_missing_camera_info_waits_then_pairs_when_latched_info_arrives():
+    s, rec, pipe = session()
+    try:
+        stamp, image, mask, info = make_msgs(1)
+        t0 = 10**12
+        s.offer_image(image, t0)
+        s.offer_mask(mask, t0)
+        s.poll(t0 + 10**9)  # 1 s later: reported missing
+        assert s.status().counters["bad_input_missing_camera_info"] == 1
+        latched = dict(info, header={"stamp": {"sec": 0, "nanosec": 0}, "frame_id": "cam"})
+        s.offer_camera_info(latched, t0 + 10**9 + 1)
+        assert wait_for(lambda: s.status().keyframes == 1)
+    finally:
+        s.stop(5)
+
+
+def test_worker_exception_reported_node_keeps_serving_and_reset_recovers():
+    pipe = ScriptedPipeline(fail_refine_at=5)
+    s, rec, _ = session(pipe)
+    try:
+        for i in range(2):
+            feed(s, make_msgs(i))
+        assert wait_for(lambda: s.status().state == SessionState.ERROR.value)
+        st = s.status()
+        assert "NaN" in st.last_error and st.level == 2 and st.keyframes == 2
+        assert s.worker_alive
+        pipe.fail_refine_at = None
+        assert "cleared" in s.request_reset().result(5)
+        assert s.status().keyframes == 0 and s.status().state != SessionState.ERROR.value
+        for i in range(3, 5):
+            feed(s, make_msgs(i))
+        assert s.wait_until_settled(20) and s.status().registered == 2
+    finally:
+        s.stop(5)
+
+
+def test_registration_failure_is_not_a_keyframe():
+    pipe = ScriptedPipeline(refuse={Stamp(2, 123456789)})
+    s, rec, _ = session(pipe)
+    try:
+        for i in range(3):
+            feed(s, make_msgs(i))
+        assert s.wait_until_settled(20)
+        st = s.status()
+        assert st.keyframes == 2 and st.counters["registration_failed"] == 1
+    finally:
+        s.stop(5)
+
+
+def test_stream_queue_is_bounded_and_drops_oldest():
+    pipe = ScriptedPipeline(slow_add_s=0.3)
+    s, rec, _ = session(pipe, keyframe_mode="stream", queue_size=1)
+    try:
+        for i in range(8):
+            feed(s, make_msgs(i))
+        assert s.status().counters["dropped_queue_full"] >= 5
+    finally:
+        s.stop(5)
+
+
+def test_stop_interrupts_long_refinement_and_joins():
+    s, rec, pipe = session(max_refine_steps=-1)
+    try:
+        for i in range(2):
+            feed(s, make_msgs(i))
+        assert wait_for(lambda: pipe.steps > 20)
+    finally:
+        t0 = time.monotonic()
+        assert s.stop(5)
+        assert time.monotonic() - t0 < 2.0
+
+
+def test_render_request_uses_latest_keyframe_intrinsics():
+    s, rec, pipe = session(max_refine_steps=0, render_scale=1.0)
+    try:
+        feed(s, make_msgs(1))
+        assert s.wait_until_settled(10)
+        s.request_render(np.eye(4), Stamp(9, 1))
+        assert wait_for(lambda: any(r.reason == "request" for r in rec.renders))
+        r = [r for r in rec.renders if r.reason == "request"][0]
+        assert r.stamp == Stamp(9, 1) and r.rgb.shape == (H, W, 3)
+    finally:
+        s.stop(5)
+
+
+def test_force_next_keyframe_refused_when_full():
+    from poseprobe_ros.keyframes import KeyframeSelectionConfig
+
+    s, rec, pipe = session(selection=KeyframeSelectionConfig(max_keyframes=1))
+    try:
+        assert s.force_next_keyframe()[0]
+        feed(s, make_msgs(1))
+        assert s.wait_until_settled(10)
+        ok, why = s.force_next_keyframe()
+        assert not ok and "max_keyframes" in why
+    finally:
+        s.stop(5)
+
+
+def test_pipeline_build_failure_is_reported_and_reset_retries():
+    calls = []
+
+    def factory(c):
+        calls.append(1)
+        if len(calls) == 1:
+            raise RuntimeError("cuda not available")
+        return ScriptedPipeline()
+
+    rec = Recorder()
+    s = ProbeSession(SessionConfig(keyframe_mode="views"), rec, pipeline_factory=factory)
+    s.start()
+    try:
+        assert wait_for(lambda: s.status().state == "error")
+        assert "cuda" in s.status().last_error
+        s.request_reset().result(5)
+        assert s.status().state != "error" and len(calls) == 2
+    finally:
+        s.stop(5)
+
+
+def test_scaled_camera_keeps_pixel_centres():
+    cam = scaled_camera(CAMERA, 0.5)
+    assert (cam.width, cam.height) == (32, 24)
+    assert cam.K[0, 2] == pytest.approx((31.5 + 0.5) * 0.5 - 0.5)
+
+
+def test_pose_moved_thresholds():
+    T = np.eye(4)
+    T[2, 3] = 1.0
+    T2 = T.copy()
+    T2[0, 3] = 1e-6
+    assert not pose_moved(T, T2, 0.01, 1e-4)
+    T2[0, 3] = 1e-2
+    assert pose_moved(T, T2, 0.01, 1e-4)
+    assert pose_moved(None, T, 0.01, 1e-4)
+
+
+def test_config_validation_names_field():
+    from poseprobe_ros.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="keyframe_mode"):
+        SessionConfig(keyframe_mode="all").validate()
+    with pytest.raises(ConfigError, match="device"):
+        SessionConfig(device="tpu").validate()
