@@ -74,7 +74,22 @@ def to_plain(msg: Any) -> Any:
         return [to_plain(v) for v in msg]
     if isinstance(msg, dict):
         return {k: to_plain(v) for k, v in msg.items()}
-    return {name: to_plain(getattr(msg, name)) for name in field_names(msg)}
+    types = _rclpy_field_types(msg)
+    out = {}
+    for name in field_names(msg):
+        value = getattr(msg, name)
+        if types.get(name) == "octet" and isinstance(value, bytes) and len(value) == 1:
+            out[name] = value[0]  # rclpy holds a `byte` field as bytes of length 1; CDR wants the integer
+        elif types.get(name, "").startswith("sequence<octet") and isinstance(value, list):
+            out[name] = b"".join(value)
+        else:
+            out[name] = to_plain(value)
+    return out
+
+
+def _rclpy_field_types(msg: Any) -> dict[str, str]:
+    getter = getattr(type(msg), "get_fields_and_field_types", None)
+    return getter() if getter is not None else {}
 
 
 def _sequence_element_class(msg_class: type, name: str) -> type | None:
@@ -97,8 +112,11 @@ def fill_message(msg_class: type, plain: dict) -> Any:
 
 
 def _fill(msg: Any, plain: dict) -> None:
+    types = _rclpy_field_types(msg)
     for name, value in plain.items():
-        if isinstance(value, dict):
+        if types.get(name) == "octet" and isinstance(value, int):
+            setattr(msg, name, bytes([value]))
+        elif isinstance(value, dict):
             _fill(getattr(msg, name), value)
         elif isinstance(value, list) and value and isinstance(value[0], dict):
             cls = _sequence_element_class(type(msg), name)

@@ -228,7 +228,8 @@ def read_capture_bag(path: str | os.PathLike, topics: CaptureTopics | None = Non
             notes.append(f"{topics.probe_mask} stamp {frame.stamp}: mask is empty (no probe pixels); frame kept")
     if dropped or raw.truncated:
         kept = ", ".join(str(f.stamp) for f in frames)
-        notes.append(f"kept {len(frames)} of {len(images.by_stamp)} frames: {kept}")
+        unknown = " (the damaged part may have held more)" if raw.truncated else ""
+        notes.append(f"kept {len(frames)} of {len(images.by_stamp)} frames read{unknown}: {kept}")
     truth = _ground_truth(decoded, topics, frames, notes)
     return CaptureBag(frames=frames, ground_truth=truth, notes=notes)
 

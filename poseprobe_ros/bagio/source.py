@@ -166,6 +166,7 @@ def _read_one_file(path: Path, bag: RawBag) -> None:
     schema_data: dict[int, bytes] = {}
     channels: dict[int, tuple[str, int, str]] = {}  # id -> (topic, schema id, message encoding)
     saw_footer = False
+    first = len(bag.messages)
     for opcode, body, complete, offset in _records(buf, len(MCAP_MAGIC)):
         if opcode == _OP_FOOTER:
             saw_footer = complete
@@ -185,8 +186,11 @@ def _read_one_file(path: Path, bag: RawBag) -> None:
         else:
             break
     if not saw_footer:
+        read = bag.messages[first:]
+        last = f", the last at log time {max(m.log_time_ns for m in read)} ns" if read else ""
         bag.add_damage(
-            f"{path.name}: truncated ({len(buf)} bytes, no MCAP footer); messages after the last readable one are lost"
+            f"{path.name}: truncated ({len(buf)} bytes, no MCAP footer): {len(read)} messages recovered{last}; "
+            "whatever followed is lost"
         )
     for (name, cid), count in bag._unknown_channel.items():
         if name == path.name:
