@@ -1,0 +1,1 @@
+"""Synthetic tabletop captures with exact ground truth (CPU ray caster, capture-bag writer)."""

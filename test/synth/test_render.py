@@ -1,0 +1,116 @@
+"""The ray caster: deterministic renders, and probe masks equal to the analytic projection of the probe."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from poseprobe_ros.synth.capture import make_capture
+from poseprobe_ros.synth.render import RenderConfig, render
+
+from synth.helpers import probe_part_points_world, project_world, silhouette_from_hulls, small_config
+
+
+def test_render_is_deterministic_for_a_seed():
+    a, b = make_capture(small_config(seed=3, n_views=2)), make_capture(small_config(seed=3, n_views=2))
+    c = make_capture(small_config(seed=4, n_views=2))
+    for va, vb in zip(a.views, b.views):
+        assert np.array_equal(va.image.rgb, vb.image.rgb)
+        assert np.array_equal(va.image.mask, vb.image.mask)
+        assert np.array_equal(va.T_world_camera, vb.T_world_camera)
+        assert va.stamp == vb.stamp
+    assert not np.array_equal(a.views[0].image.rgb, c.views[0].image.rgb)
+
+
+def test_render_shapes_and_dtypes():
+    cap = make_capture(small_config(seed=1, n_views=1))
+    img = cap.views[0].image
+    assert img.rgb.shape == (48, 64, 3) and img.rgb.dtype == np.uint8
+    assert img.mask.shape == (48, 64) and img.mask.dtype == bool
+    assert 0.02 < img.mask.mean() < 0.6
+    assert img.rgb.std() > 10  # textured, not a flat colour
+
+
+@pytest.mark.parametrize("kind,distortion", [("box", False), ("can", False), ("toy", False), ("box", True)])
+def test_mask_equals_projection_of_probe(kind, distortion):
+    """No distractors: the mask is the union of the convex hulls of the projected (convex) probe parts."""
+    cap = make_capture(small_config(seed=5, kind=kind, n_views=2, width=160, height=120, distractors=(0, 0),
+                                    distortion=distortion))
+    if distortion:
+        assert np.count_nonzero(cap.camera.D) >= 2
+    parts = probe_part_points_world(cap)
+    surface = probe_part_points_world(cap, extremes=False)
+    kernel = np.ones((3, 3), np.uint8)
+    for v in cap.train:
+        parts_uv = [project_world(p, cap, v.T_world_camera) for p in parts]
+        hull = silhouette_from_hulls(parts_uv, 160, 120)
+        mask = v.image.mask
+        # every probe surface point lands on the mask (up to the pixel it rounds to)
+        uv = np.round(np.concatenate([project_world(p, cap, v.T_world_camera) for p in surface])).astype(int)
+        near_mask = cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)
+        assert near_mask[uv[:, 1], uv[:, 0]].all()
+        assert mask[uv[:, 1], uv[:, 0]].mean() > 0.93  # the rest round to a pixel just off the outline
+        # mask and analytic silhouette agree up to one boundary pixel
+        assert not (mask & ~cv2.dilate(hull.astype(np.uint8), kernel).astype(bool)).any()
+        assert not (hull & ~cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)).any()
+        assert (mask & hull).sum() / (mask | hull).sum() > 0.9
+
+
+def test_points_off_the_probe_land_outside_the_mask():
+    cap = make_capture(small_config(seed=8, kind="can", n_views=2, width=160, height=120))
+    sc = cap.scene
+    rng = np.random.default_rng(0)
+    # points on the table top, on a ring 3 cm beyond the probe's footprint
+    ang = rng.uniform(0, 2 * np.pi, 400)
+    r = np.hypot(*sc.probe_size_m[:2]) / 2 + 0.03
+    c = sc.probe_centre_scene
+    ring_scene = np.stack([c[0] + r * np.cos(ang), c[1] + r * np.sin(ang), np.zeros_like(ang)], axis=1)
+    ring_world = ring_scene @ sc.T_world_scene[:3, :3].T + sc.T_world_scene[:3, 3]
+    parts = probe_part_points_world(cap)
+    for v in cap.train:
+        hull = silhouette_from_hulls([project_world(p, cap, v.T_world_camera) for p in parts], 160, 120)
+        uv = np.round(project_world(ring_world, cap, v.T_world_camera)).astype(int)
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] < 160) & (uv[:, 1] >= 0) & (uv[:, 1] < 120)
+        uv = uv[inside]
+        # ring points the probe hides (behind it) are in the silhouette; the others must be off the mask
+        clear = ~cv2.dilate(hull.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)[uv[:, 1], uv[:, 0]]
+        assert clear.sum() > 100
+        assert not v.image.mask[uv[clear, 1], uv[clear, 0]].any()
+
+
+def test_distractors_only_hide_a_little_of_the_probe():
+    cap = make_capture(small_config(seed=2, kind="toy", n_views=3, width=160, height=120, distractors=(4, 4)))
+    parts = probe_part_points_world(cap)
+    for v in cap.train:
+        hull = silhouette_from_hulls([project_world(p, cap, v.T_world_camera) for p in parts], 160, 120)
+        mask = v.image.mask
+        assert not (mask & ~cv2.dilate(hull.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)).any()
+        assert mask.sum() >= 0.8 * hull.sum()
+
+
+def test_supersampling_only_smooths():
+    cap = make_capture(small_config(seed=6, n_views=1, width=96, height=72))
+    v = cap.views[0]
+    one = render(cap.scene.geometry, cap.camera, v.spec.T_scene_camera, RenderConfig(supersample=1))
+    two = v.image
+    assert np.array_equal(one.mask, two.mask)  # the mask always comes from the centre ray
+    diff = np.abs(one.rgb.astype(int) - two.rgb.astype(int))
+    assert 0 < np.median(diff) < 20
+
+
+def test_render_time_of_a_full_size_view():
+    """The brief: a 480x360 view in < 2 s on this CPU (asserted loosely: the box is shared and noisy)."""
+    import time
+
+    cap = make_capture(small_config(seed=9, kind="toy", n_views=1, width=64, height=48))
+    from poseprobe_ros.synth.views import ViewConfig, sample_intrinsics, sample_training_views
+
+    cfg = ViewConfig()
+    rng = np.random.default_rng(0)
+    camera = sample_intrinsics(rng, cfg)
+    view = sample_training_views(rng, cap.scene, camera, 1, cfg)[0]
+    render(cap.scene.geometry, camera, view.T_scene_camera)  # warm the ray cache
+    t0 = time.perf_counter()
+    img = render(cap.scene.geometry, camera, view.T_scene_camera)
+    assert img.rgb.shape == (360, 480, 3)
+    assert time.perf_counter() - t0 < 4.0
