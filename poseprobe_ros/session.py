@@ -260,6 +260,7 @@ class ProbeSession:
         pipeline_factory: Callable[[SessionConfig], Any] = default_pipeline_factory,
         log: Callable[[str, str], None] | None = None,
         topics: tuple[str, str, str] = ("image", "probe_mask", "camera_info"),
+        on_problem: Callable[[InputProblem], None] | None = None,
     ) -> None:
         config.validate()
         self.config = config
@@ -267,6 +268,7 @@ class ProbeSession:
         self._factory = pipeline_factory
         self._log = log or (lambda level, text: None)
         self._topics = topics
+        self._on_problem = on_problem
         self._pairer = StampPairer(config.pairing, *topics)
         self._selector = KeyframeSelector(config.selection)
         self._lock = threading.RLock()  # input side: pairer, queue, counters, status fields
@@ -373,6 +375,8 @@ class ProbeSession:
         self._last_problem = problem.line()
         self._last_problem_mono = time.monotonic()
         self._log("warn", problem.line())
+        if self._on_problem is not None:
+            self._on_problem(problem)
 
     def _accept_pair(self, pair: PairedInput) -> None:
         try:
@@ -421,9 +425,12 @@ class ProbeSession:
         """Forget keyframes and the model, clear errors; the Future resolves to a message."""
         return self._command("reset", None)
 
-    def request_save(self, directory: str | Path, evaluation: Callable | None = None) -> Future:
-        """Write the results folder into `directory` (atomically); the Future resolves to the written path."""
-        return self._command("save", (Path(directory), evaluation))
+    def request_save(self, directory: str | Path, ground_truth: Any = None) -> Future:
+        """Write the results folder into `directory` (atomically), evaluated against `ground_truth` when given.
+
+        The Future resolves to the written path.
+        """
+        return self._command("save", (Path(directory), ground_truth))
 
     def request_render(self, T_probe_camera: np.ndarray, stamp: Stamp) -> None:
         """Render at a pose (latest request wins) with the latest keyframe's intrinsics."""

@@ -1,0 +1,235 @@
+"""`replay_bag BAG --out DIR`: the node's anytime session driven from a capture bag, no DDS involved.
+
+The bag's image, probe_mask and camera_info messages go, in log-time order, into
+the same ProbeSession (pairing, keyframe buffer, worker) and the same publishing
+layer as the node; every published message is recorded into DIR/output.mcap, and
+the results folder (CONTRACT.md section 2) is written at the end. Ground truth is
+read only after estimation and goes only to the evaluation.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+from msg_conventions.topics import CaptureTopics
+from poseprobe_ros.bagio import BagWriter, read_capture_bag, read_raw_bag
+from poseprobe_ros.bagio.source import message_decoder
+from poseprobe_ros.core.errors import BagError, ConfigError, MessageConversionError, PoseProbeError, RegistrationError
+from poseprobe_ros.pairing import InputProblem, ProblemKind
+from poseprobe_ros.publishing import OUTPUT_TOPICS, MessageOutputs, resolve_topic
+from poseprobe_ros.session import ProbeSession, SessionConfig, SessionState
+from poseprobe_ros.keyframes import KeyframeSelectionConfig
+
+NODE_NAME = "probe_node"
+# Problems a replay tolerates in stream mode: the stream keyframe selection skips such frames.
+_STREAM_TOLERATED = {ProblemKind.PROBE_NOT_VISIBLE, ProblemKind.EMPTY_MASK}
+
+
+@dataclass
+class ReplayOptions:
+    """Flags of `replay_bag` (defaults = the node's parameters)."""
+
+    rate: float | None = None
+    """None: as fast as the worker takes frames (no drops); R > 0: R x the recorded rate, dropping like the node."""
+    keyframe_mode: str = "auto"
+    """'views', 'stream', or 'auto': views when the bag has at most max_keyframes images, else stream."""
+    max_refine_steps: int = 300
+    """Refinement steps after the last keyframe."""
+    max_keyframes: int = 6
+    """Keyframes kept at most."""
+    device: str = "cpu"
+    """'cpu' or 'cuda'."""
+    progress: bool = True
+    """tqdm progress bars on the terminal."""
+
+
+class _BagSink:
+    """emit() target recording every published message into output.mcap (thread-safe)."""
+
+    def __init__(self, writer: BagWriter) -> None:
+        self.writer = writer
+        self.counts: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    def __call__(self, key: str, plain: dict) -> None:
+        spec = OUTPUT_TOPICS[key]
+        topic = resolve_topic(spec.name, NODE_NAME)
+        with self._lock:
+            self.writer.write(topic, spec.msgtype, plain, time.time_ns(), qos=spec.qos)
+            self.counts[topic] = self.counts.get(topic, 0) + 1
+
+
+def _choose_mode(options: ReplayOptions, n_images: int) -> str:
+    if options.keyframe_mode != "auto":
+        return options.keyframe_mode
+    return "views" if n_images <= options.max_keyframes else "stream"
+
+
+def replay(bag_path: str | os.PathLike, out_dir: str | os.PathLike, options: ReplayOptions | None = None,
+           topics: CaptureTopics | None = None) -> Path:
+    """Run the session on a bag and write DIR/{poses_tum.txt, metrics.json, probe_mesh.ply, renders/, output.mcap}.
+
+    Raises:
+        PoseProbeError (BagError, MessageConversionError, RegistrationError, ConfigError): one-line message
+        naming topic, stamp and expectation.
+    """
+    options = options or ReplayOptions()
+    topics = topics or CaptureTopics()
+    if options.rate is not None and options.rate <= 0:
+        raise ConfigError(f"--rate: {options.rate}, expected > 0")
+    raw = read_raw_bag(bag_path)
+    decode = message_decoder(raw)
+    inputs = [m for m in raw.messages if m.topic in (topics.image, topics.probe_mask, topics.camera_info)]
+    n_images = sum(1 for m in inputs if m.topic == topics.image)
+    if n_images == 0:
+        raise BagError(f"{bag_path}: no messages on {topics.image} (expected sensor_msgs/msg/Image training views)")
+    mode = _choose_mode(options, n_images)
+    config = SessionConfig(
+        keyframe_mode=mode,
+        device=options.device,
+        max_refine_steps=options.max_refine_steps,
+        block_when_full=options.rate is None,
+        selection=KeyframeSelectionConfig(max_keyframes=options.max_keyframes),
+        render_period_s=30.0,
+        mesh_period_s=60.0,
+    )
+    config.validate()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    problems: list[InputProblem] = []
+
+    def on_problem(problem: InputProblem) -> None:
+        if not (mode == "stream" and problem.kind in _STREAM_TOLERATED):
+            problems.append(problem)
+
+    log_lines: list[str] = []
+
+    def log(level: str, text: str) -> None:
+        if level != "info":
+            log_lines.append(text.splitlines()[0])
+
+    with BagWriter(out / "output.mcap") as writer:
+        sink = _BagSink(writer)
+        outputs = MessageOutputs(sink, probe_frame=config.probe_frame, node_name=NODE_NAME)
+        session = ProbeSession(
+            config, outputs, log=log, topics=(topics.image, topics.probe_mask, topics.camera_info),
+            on_problem=on_problem,
+        )
+        session.start()
+        try:
+            _feed(session, inputs, decode, topics, options, problems)
+            last_ns = inputs[-1].log_time_ns if inputs else 0
+            session.flush(last_ns + 3_600 * 10**9)
+            if problems:
+                raise _input_error(problems[0])
+            _settle(session, options)
+            status = session.status()
+            if status.state == SessionState.ERROR.value:
+                raise PoseProbeError(f"estimation failed: {status.last_error}")
+            if status.registered == 0:
+                why = status.last_rejection or status.last_problem or "no frame passed keyframe selection"
+                raise RegistrationError(f"{bag_path}: no keyframe could be registered ({why})")
+            ground_truth = read_capture_bag(bag_path, topics).ground_truth  # only now, only for evaluation
+            session.request_save(out, ground_truth=ground_truth).result()
+        finally:
+            session.stop(60.0)
+    return out
+
+
+def _input_error(problem: InputProblem) -> PoseProbeError:
+    """The replay's one-line error for the first bad input it met."""
+    return MessageConversionError(problem.line())
+
+
+def _feed(session: ProbeSession, inputs, decode, topics: CaptureTopics, options: ReplayOptions, problems) -> None:
+    offer = {
+        topics.image: session.offer_image,
+        topics.probe_mask: session.offer_mask,
+        topics.camera_info: session.offer_camera_info,
+    }
+    bar = _bar(len(inputs), "messages", options.progress)
+    t0_wall, t0_log = time.monotonic(), inputs[0].log_time_ns if inputs else 0
+    try:
+        for msg in inputs:
+            if options.rate is not None:
+                due = t0_wall + (msg.log_time_ns - t0_log) / 1e9 / options.rate
+                time.sleep(max(0.0, due - time.monotonic()))
+            try:
+                decoded = decode(msg)
+            except Exception as exc:  # a corrupt CDR payload is bad input, not a crash
+                raise BagError(f"{msg.topic} @ log time {msg.log_time_ns} ns: cannot decode {msg.msgtype} ({exc})") from None
+            offer[msg.topic](decoded, msg.log_time_ns)
+            if problems:
+                return
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _settle(session: ProbeSession, options: ReplayOptions) -> None:
+    budget = max(options.max_refine_steps, 0)
+    bar = _bar(budget, "refine steps", options.progress) if budget else None
+    try:
+        while not session.wait_until_settled(timeout=0.5):
+            if not session.worker_alive:
+                raise PoseProbeError("the worker thread died")
+            if bar is not None:
+                bar.n = min(session.status().iteration, budget)
+                bar.refresh()
+    finally:
+        if bar is not None:
+            bar.n = min(session.status().iteration, budget)
+            bar.close()
+
+
+def _bar(total: int, unit: str, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit=f" {unit}", file=sys.stderr, dynamic_ncols=True, leave=False)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="replay_bag", description=__doc__.splitlines()[0])
+    p.add_argument("bag", help="capture bag: an .mcap file or a rosbag2 directory")
+    p.add_argument("--out", required=True, help="results folder to write")
+    p.add_argument("--rate", type=float, default=None, help="replay at R x the recorded rate (default: as fast as possible)")
+    p.add_argument("--keyframe-mode", choices=("auto", "views", "stream"), default="auto")
+    p.add_argument("--max-refine-steps", type=int, default=ReplayOptions.max_refine_steps)
+    p.add_argument("--max-keyframes", type=int, default=ReplayOptions.max_keyframes)
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point `replay_bag`: 0 on success; on bad input one line on stderr and exit code 2."""
+    args = build_parser().parse_args(argv)
+    options = ReplayOptions(
+        rate=args.rate,
+        keyframe_mode=args.keyframe_mode,
+        max_refine_steps=args.max_refine_steps,
+        max_keyframes=args.max_keyframes,
+        device=args.device,
+        progress=not args.no_progress,
+    )
+    try:
+        out = replay(args.bag, args.out, options)
+    except PoseProbeError as exc:
+        print(f"replay_bag: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr, flush=True)
+        return 2
+    print(f"replay_bag: results in {out}", file=sys.stderr, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
