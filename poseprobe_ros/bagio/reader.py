@@ -110,7 +110,9 @@ def _check_size(camera: CameraIntrinsics, shape: tuple[int, ...], topic: str, st
         )
 
 
-def _frame(stamp: Stamp, image: Any, mask_msg: Any, cameras: _CameraInfoPicker, topics: CaptureTopics) -> Frame:
+def _frame(
+    stamp: Stamp, image: Any, mask_msg: Any, cameras: _CameraInfoPicker, topics: CaptureTopics, notes: list[str]
+) -> Frame:
     try:
         rgb = image_to_rgb8(image)
     except MessageConversionError as exc:
@@ -124,8 +126,10 @@ def _frame(stamp: Stamp, image: Any, mask_msg: Any, cameras: _CameraInfoPicker, 
             f"{topics.probe_mask} stamp {stamp}: mask is {mask.shape[1]}x{mask.shape[0]}, "
             f"expected the image size {rgb.shape[1]}x{rgb.shape[0]}"
         )
-    camera, _ = cameras.pick(stamp)
+    camera, info_stamp = cameras.pick(stamp)
     _check_size(camera, rgb.shape, topics.image, stamp, topics.camera_info)
+    if info_stamp != stamp and len(cameras.stamps) > 1:
+        notes.append(f"{topics.image} stamp {stamp}: no {topics.camera_info} with that stamp; used the one of {info_stamp}")
     frame_id = str(image.header.frame_id) or "camera_optical_frame"
     return Frame(stamp=stamp, rgb=rgb, mask=mask, camera=camera, frame_id=frame_id)
 
@@ -212,7 +216,7 @@ def read_capture_bag(path: str | os.PathLike, topics: CaptureTopics | None = Non
             dropped.append(f"{topics.image} stamp {stamp}: no {topics.probe_mask} with that stamp (expected one mask per image)")
             continue
         try:
-            frames.append(_frame(stamp, images.by_stamp[stamp], masks.by_stamp[stamp], cameras, topics))
+            frames.append(_frame(stamp, images.by_stamp[stamp], masks.by_stamp[stamp], cameras, topics, notes))
         except BagError as exc:
             dropped.append(str(exc))
     for stamp in sorted(set(masks.by_stamp) - set(images.by_stamp)):

@@ -8,11 +8,10 @@ from __future__ import annotations
 
 import os
 import struct
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator
-
-import zlib
 
 import lz4.frame
 import yaml
@@ -54,7 +53,7 @@ class RawBag:
     notes: list[str] = field(default_factory=list)
     damage: list[str] = field(default_factory=list)  # the subset of notes about truncation / corruption
     truncated: bool = False
-    _unknown_channel: dict[tuple[str, int], int] = field(default_factory=dict, repr=False)
+    unknown_channel_counts: dict[tuple[str, int], int] = field(default_factory=dict, repr=False)  # (file, id) -> n
 
     def add_damage(self, note: str) -> None:
         """Record that part of the file could not be read."""
@@ -172,7 +171,7 @@ def _read_one_file(path: Path, bag: RawBag) -> None:
             saw_footer = complete
             break
         if opcode == _OP_CHUNK:
-            inner, whole = _open_chunk(path, body, complete, offset, bag)
+            inner = _open_chunk(path, body, complete, offset, bag)
             if inner is None:
                 continue
             for op, rec, rec_complete, _ in _records(memoryview(inner), 0):
@@ -192,12 +191,12 @@ def _read_one_file(path: Path, bag: RawBag) -> None:
             f"{path.name}: truncated ({len(buf)} bytes, no MCAP footer): {len(read)} messages recovered{last}; "
             "whatever followed is lost"
         )
-    for (name, cid), count in bag._unknown_channel.items():
+    for (name, cid), count in bag.unknown_channel_counts.items():
         if name == path.name:
             bag.notes.append(f"{name}: {count} messages on unknown channel {cid} skipped (its Channel record is lost)")
 
 
-def _open_chunk(path: Path, body: memoryview, complete: bool, offset: int, bag: RawBag) -> tuple[bytes | None, bool]:
+def _open_chunk(path: Path, body: memoryview, complete: bool, offset: int, bag: RawBag) -> bytes | None:
     """Decompressed records of a chunk (partial if truncated); None with a note if it is corrupt."""
     cur = _Cursor(body)
     try:
@@ -208,16 +207,16 @@ def _open_chunk(path: Path, body: memoryview, complete: bool, offset: int, bag: 
         complete = complete and len(data) == n
         inner = _decompress(compression, data, size, complete)
     except (_Truncated, UnicodeDecodeError):
-        return None, False
+        return None  # the chunk header itself is cut off: the missing footer reports it
     except (ValueError, RuntimeError, zstandard.ZstdError) as exc:
         bag.add_damage(f"{path.name}: corrupt chunk at byte {offset} skipped ({exc}); its messages are lost")
-        return None, False
+        return None
     if complete and crc != 0 and zlib.crc32(inner) != crc:
         bag.add_damage(
             f"{path.name}: chunk at byte {offset} (log times {start_ns}..{end_ns} ns) fails its CRC; its messages are lost"
         )
-        return None, False
-    return inner, complete
+        return None
+    return inner
 
 
 def _handle(path: Path, opcode: int, body: memoryview, schemas: dict, schema_data: dict, channels: dict, bag: RawBag) -> None:
@@ -246,7 +245,7 @@ def _add_message(
     channel = channels.get(cid)
     if channel is None:
         key = (path.name, cid)
-        bag._unknown_channel[key] = bag._unknown_channel.get(key, 0) + 1
+        bag.unknown_channel_counts[key] = bag.unknown_channel_counts.get(key, 0) + 1
         return
     topic, sid, message_encoding = channel
     name, encoding = schemas.get(sid, ("", ""))

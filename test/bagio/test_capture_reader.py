@@ -5,11 +5,14 @@ import dataclasses
 
 import numpy as np
 import pytest
+import yaml
 
-from capture_bag_factory import CaptureSpec, intrinsics, write_capture_bag
+from capture_bag_factory import CaptureSpec, intrinsics, stamp_of, write_capture_bag
+from msg_conventions.camera_info import camera_info_from_intrinsics
 from msg_conventions.topics import CaptureTopics
-from poseprobe_ros.bagio import read_capture_bag
-from poseprobe_ros.core.types import Frame
+from poseprobe_ros.bagio import BagWriter, iter_bag_messages, iter_decoded_messages, read_capture_bag
+from poseprobe_ros.core.errors import BagError
+from poseprobe_ros.core.types import Frame, Stamp
 
 
 def check_frames(bag, expected, spec):
@@ -86,5 +89,42 @@ def test_remapped_topics(tmp_path):
     spec = CaptureSpec(topics=topics)
     expected = write_capture_bag(tmp_path / "b.mcap", spec)
     check_frames(read_capture_bag(tmp_path / "b.mcap", topics), expected, spec)
-    with pytest.raises(Exception, match="/camera/image_raw"):
+    with pytest.raises(BagError, match="/camera/image_raw"):
         read_capture_bag(tmp_path / "b.mcap")
+
+
+def test_rosbag2_directory_with_several_files(tmp_path):
+    spec = CaptureSpec(n_frames=4)
+    expected = write_capture_bag(tmp_path / "whole.mcap", spec)
+    messages = list(iter_bag_messages(tmp_path / "whole.mcap"))
+    bag_dir = tmp_path / "split"
+    bag_dir.mkdir()
+    halves = [messages[: len(messages) // 2], messages[len(messages) // 2 :]]
+    names = []
+    for i, part in enumerate(halves):  # second file first in time would also be fine: pairing is by stamp
+        names.append(f"split_{i}.mcap")
+        with BagWriter(bag_dir / names[-1]) as bag:
+            for m in part:
+                bag.write(m.topic, m.msgtype, m.data, log_time_ns=m.log_time_ns)
+    (bag_dir / "metadata.yaml").write_text(
+        yaml.safe_dump({"rosbag2_bagfile_information": {"version": 9, "storage_identifier": "mcap", "relative_file_paths": names}})
+    )
+    check_frames(read_capture_bag(bag_dir), expected, spec)
+    (bag_dir / names[1]).unlink()
+    with pytest.raises(BagError, match="lists split_1.mcap, which is missing"):
+        read_capture_bag(bag_dir)
+
+
+def test_unmatched_per_frame_camera_info_is_noted(tmp_path):
+    spec = CaptureSpec(n_frames=3)
+    write_capture_bag(tmp_path / "a.mcap", spec, skip=(spec.topics.camera_info,))
+    with BagWriter(tmp_path / "b.mcap") as bag:
+        for m in iter_decoded_messages(tmp_path / "a.mcap"):
+            bag.write(m.topic, m.msgtype, m.message, log_time_ns=m.log_time_ns)
+        for i in range(2):  # two infos, 1 ns before frames 0 and 2: neither matches exactly
+            s = stamp_of(2 * i)
+            bag.write(spec.topics.camera_info, "sensor_msgs/msg/CameraInfo",
+                      camera_info_from_intrinsics(intrinsics(spec.width, spec.height), Stamp(s.sec, s.nanosec - 1), "c"), log_time_ns=1)
+    bag = read_capture_bag(tmp_path / "b.mcap")
+    assert len(bag.frames) == 3
+    assert sum("no /camera/camera_info with that stamp; used the one of" in n for n in bag.notes) == 3
