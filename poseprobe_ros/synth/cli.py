@@ -43,7 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-shadows", action="store_true")
     p.add_argument("--name", help="bag file stem (default synth_<kind>_<N>view / synth_<kind>_sweep)")
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
-    p.add_argument("--contact", action="store_true", help="also write <name>_contact.png (thumbnails)")
+    p.add_argument("--contact", action="store_true", help="also write <name>_contact.jpg (thumbnails)")
     p.add_argument("--preset", choices=sorted(PRESETS), help="one of the committed bags (overrides the scene flags)")
     p.add_argument("--all", action="store_true", help="regenerate every committed bag into --out")
     return p
@@ -83,7 +83,7 @@ def generate(config: CaptureConfig, out: Path, name: str, compression: str = "zs
     bag = write_capture_bag(capture, out / f"{name}.mcap", compression=compression)
     write_scene_json(capture, out / f"{name}.json", bag.name)
     if contact:
-        cv2.imwrite(str(out / f"{name}_contact.png"), contact_sheet(capture))
+        cv2.imwrite(str(out / f"{name}_contact.jpg"), contact_sheet(capture), [cv2.IMWRITE_JPEG_QUALITY, 88])
     per_view = np.mean([v.render_s for v in capture.views])
     base = ", ".join(f"{b:.1f}" for b in capture.baselines_deg()) if config.mode == "views" else "sweep"
     return (f"{bag}: {len(capture.train)} train + {len(capture.eval)} eval views, probe {config.probe_kind} "

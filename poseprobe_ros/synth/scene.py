@@ -102,7 +102,7 @@ def _rot_z(deg: float) -> np.ndarray:
 
 def _probe_material(rng: np.random.Generator, size: int, n_faces: int) -> Material:
     # a different photo on each face where possible, so that faces are told apart by matching
-    order = [str(n) for n in rng.permutation(tx.PHOTOS)]
+    order = [str(n) for n in rng.permutation(tx.PROBE_PHOTOS)]
     return Material(tuple(tx.random_surface(rng, size, names=(order[k % len(order)],)) for k in range(n_faces)))
 
 

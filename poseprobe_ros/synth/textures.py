@@ -13,6 +13,8 @@ import skimage.data
 
 # Photos shipped inside the scikit-image wheel (no pooch download needed).
 PHOTOS = ("astronaut", "chelsea", "coffee", "rocket", "stereo_motorcycle", "hubble_deep_field", "immunohistochemistry")
+# bright, detailed photos for the probe (the Hubble field is mostly black: too few features)
+PROBE_PHOTOS = ("astronaut", "chelsea", "coffee", "rocket", "stereo_motorcycle", "immunohistochemistry")
 GRAY_PHOTOS = ("camera", "coins", "page", "text", "brick", "grass", "gravel", "moon")
 
 
@@ -79,18 +81,20 @@ def palette_noise(rng: np.random.Generator, size: int) -> np.ndarray:
 
 
 def wood(rng: np.random.Generator, size: int) -> np.ndarray:
-    """Planks with grain rings distorted by noise; tiles seamlessly along both axes."""
-    n = fractal_noise(rng, size, octaves=4, base=4)
+    """Planks with grain lines along their length, gently warped; tiles seamlessly along both axes."""
+    warp = fractal_noise(rng, size, octaves=2, base=2)
+    streaks = np.pad(rng.random((4, size // 4)).astype(np.float32), ((1, 1), (0, 0)), mode="wrap")
+    streaks = cv2.resize(streaks, (size, size * 6 // 4), interpolation=cv2.INTER_CUBIC)[size // 4 : size // 4 + size]
     yy, xx = np.mgrid[0:size, 0:size].astype(np.float32) / size
     planks = int(rng.integers(3, 7))
     plank_id = np.floor(xx * planks)
-    fine = fractal_noise(rng, size, octaves=3, base=16)
-    grain = 0.5 + 0.5 * np.sin(2 * np.pi * (xx * planks * 7 + 1.2 * n + plank_id * 0.37))
-    grain = 0.75 * grain + 0.25 * fine
+    phase = rng.uniform(0, 1, planks).astype(np.float32)[plank_id.astype(int)]
+    grain = 0.5 + 0.5 * np.sin(2 * np.pi * (xx * planks * 6 + 0.5 * warp + phase))
+    grain = 0.6 * grain**3 + 0.4 * streaks
     dark = np.array([0.45, 0.26, 0.12], np.float32) * rng.uniform(0.8, 1.2)
     light = np.array([0.78, 0.52, 0.30], np.float32) * rng.uniform(0.85, 1.1)
     shade = (rng.uniform(0.85, 1.1, planks).astype(np.float32))[plank_id.astype(int)]
-    img = (dark + (light - dark) * grain[:, :, None]) * shade[:, :, None]
+    img = (light + (dark - light) * grain[:, :, None]) * shade[:, :, None]
     seam = (np.abs(xx * planks - np.round(xx * planks)) < 0.012)[:, :, None]
     return np.clip(np.where(seam, img * 0.45, img), 0, 1).astype(np.float32)
 
@@ -106,8 +110,8 @@ def tiles(rng: np.random.Generator, size: int) -> np.ndarray:
     return np.clip(np.where(grout, 0.8, img), 0, 1).astype(np.float32)
 
 
-def random_surface(rng: np.random.Generator, size: int, photo_weight: float = 0.7,
-                   names: tuple[str, ...] = PHOTOS) -> np.ndarray:
+def random_surface(rng: np.random.Generator, size: int, photo_weight: float = 0.8,
+                   names: tuple[str, ...] = PROBE_PHOTOS) -> np.ndarray:
     """A rich texture for the probe: a crop of one of `names` most of the time, else procedural."""
     r = rng.random()
     if r < photo_weight:

@@ -114,3 +114,19 @@ def test_render_time_of_a_full_size_view():
     img = render(cap.scene.geometry, camera, view.T_scene_camera)
     assert img.rgb.shape == (360, 480, 3)
     assert time.perf_counter() - t0 < 4.0
+
+
+def test_depth_back_projects_onto_the_probe_surface():
+    """Depth + ground-truth pose put every probe pixel on the box's analytic surface (world -> probe frame)."""
+    cap = make_capture(small_config(seed=12, kind="box", n_views=2, width=160, height=120, distractors=(0, 0)))
+    half = cap.scene.probe_size_m / 2
+    T_probe_world = np.linalg.inv(cap.scene.T_world_probe)
+    K_inv = np.linalg.inv(cap.camera.K)
+    for v in cap.train:
+        rows, cols = np.nonzero(v.image.mask)
+        z = v.image.depth[rows, cols]
+        p_cam = (K_inv @ np.stack([cols, rows, np.ones_like(cols)]).astype(float)) * z  # [3,N]
+        p_world = v.T_world_camera[:3, :3] @ p_cam + v.T_world_camera[:3, 3:4]
+        p_probe = T_probe_world[:3, :3] @ p_world + T_probe_world[:3, 3:4]
+        linf = np.abs(p_probe / half[:, None]).max(axis=0)  # 1 on the surface of the box
+        assert np.abs(linf - 1).max() < 1e-3
