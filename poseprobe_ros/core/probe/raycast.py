@@ -73,23 +73,29 @@ def raycast_surface(
         t_a = t_s.gather(1, idx[:, None])[:, 0]
         t_b = t_s.gather(1, (idx + 1).clamp_max(n_samples - 1)[:, None])[:, 0]
         s_a = s_s.gather(1, idx[:, None])[:, 0]
+        # Secant steps keep a minimum bracket width so that S(p_a) - S(p_b) never vanishes in the
+        # differentiable interpolation below (a collapsed bracket would divide 0 by 0).
+        min_w = 1e-3 * (far - near) / max(n_samples - 1, 1)
         for _ in range(n_secant):
             s_b = sdf_fn(origins + t_b[:, None] * dirs)
-            t_m = (s_a * t_b - s_b * t_a) / (s_a - s_b).where((s_a - s_b).abs() > 1e-12, torch.ones_like(s_a))
-            t_m = torch.where(hit, t_m.clamp(torch.minimum(t_a, t_b), torch.maximum(t_a, t_b)), t_b)
+            den = s_a - s_b
+            t_m = (s_a * t_b - s_b * t_a) / torch.where(den.abs() > 1e-12, den, torch.ones_like(den))
+            room = (t_b - t_a) > 2 * min_w
+            t_m = torch.minimum(torch.maximum(t_m, t_a + min_w), t_b - min_w)
+            upd = hit & room
             s_m = sdf_fn(origins + t_m[:, None] * dirs)
             same = (s_m * s_a) > 0
-            t_a = torch.where(same, t_m, t_a)
-            s_a = torch.where(same, s_m, s_a)
-            t_b = torch.where(same, t_b, t_m)
+            t_a = torch.where(upd & same, t_m, t_a)
+            s_a = torch.where(upd & same, s_m, s_a)
+            t_b = torch.where(upd & ~same, t_m, t_b)
     # Differentiable part: the bracket ends are constants, the SDF values are not.
     p_a = origins + t_a[:, None] * dirs
     p_b = origins + t_b[:, None] * dirs
     sa = sdf_fn(p_a)
     sb = sdf_fn(p_b)
     denom = sa - sb
-    denom = torch.where(hit & (denom.abs() > 1e-12), denom, torch.ones_like(denom))
-    t_hat = (sa * t_b - sb * t_a) / denom
-    t_hat = torch.where(hit, t_hat, far.detach())
+    good = hit & (denom.abs() > 1e-12)
+    t_hat = (sa * t_b - sb * t_a) / torch.where(good, denom, torch.ones_like(denom))
+    t_hat = torch.where(good, t_hat, torch.where(hit, (t_a + t_b) / 2, far.detach()))
     points = origins + t_hat[:, None] * dirs
     return points, t_hat, hit

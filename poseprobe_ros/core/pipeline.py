@@ -1,0 +1,371 @@
+"""The object branch's pose pipeline: incremental pose optimization (mask alignment, match + lift + PnP) and anytime refinement.
+
+Convention: world = probe frame (origin at the probe's centre, axes along the initial cuboid's
+edges); every pose is T_probe_camera of the OpenCV optical frame, 4x4 float64. Units: metres
+when `probe_size` is given, else probe units (initial cuboid's longest half side = 1).
+Only frames (image, mask, intrinsics) go in; ground truth never does.
+
+Not thread-safe by design: one worker thread owns a PoseProbePipeline.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
+
+import numpy as np
+import torch
+
+from .config import PipelineConfig
+from .errors import RegistrationError
+from .geometry import se3
+from .geometry.camera import camera_rays, pixel_grid, project, undistort_image, undistort_uv
+from .init.geometric_refine import GeometricRefiner, PairMatches
+from .init.mask_align import align_first_view
+from .init.matching import Matcher, Matches
+from .init.registration import PosedView, register_view
+from .probe.mesh import extract_mesh
+from .probe.raycast import raycast_surface
+from .probe.template import CuboidTemplate
+from .types import CameraIntrinsics, Frame, Stamp
+
+
+@dataclass
+class ViewEstimate:
+    """Current best estimate of one view."""
+
+    stamp: Stamp
+    registered: bool
+    T_probe_camera: np.ndarray | None
+    """[4,4] optical frame in the probe frame, or None when not registered."""
+    reason: str
+    """How it was registered, or why not."""
+    n_inliers: int
+    """PnP inliers (mask-aligned first view: 0)."""
+    confidence: float
+    """PnP inlier ratio, or the silhouette IoU of the mask-aligned first view."""
+
+
+class ObjectBranch(Protocol):
+    """What the pipeline needs from a learned object branch (DeformNet SDF + colour field)."""
+
+    def add_view(self, index: int, frame: Frame, T_init: np.ndarray) -> None: ...
+
+    def set_matches(self, pairs: list[PairMatches]) -> None: ...
+
+    def step(self) -> dict[str, float]: ...
+
+    def T_probe_camera(self, index: int) -> np.ndarray: ...
+
+    def sdf(self, points: torch.Tensor) -> torch.Tensor: ...
+
+
+ObjectBranchFactory = Callable[[PipelineConfig, np.ndarray], ObjectBranch]
+"""(config, initial cuboid half extents [3]) -> object branch."""
+
+
+@dataclass
+class _View:
+    frame: Frame
+    mask: np.ndarray  # undistorted [H,W] bool
+    K: np.ndarray
+    estimate: ViewEstimate
+    matches: dict[int, Matches] = field(default_factory=dict)  # registered index -> inlier matches (a=that view)
+
+
+class PoseProbePipeline:
+    """Poses of a few unposed views from a probe object seen in all of them.
+
+    Args:
+        config: PipelineConfig.
+        object_branch_factory: optional learned object branch; refine() steps it after the geometric refinement.
+    """
+
+    def __init__(self, config: PipelineConfig | None = None,
+                 object_branch_factory: ObjectBranchFactory | None = None) -> None:
+        self.config = config or PipelineConfig()
+        self._factory = object_branch_factory
+        self.reset()
+
+    # -- state ----------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget every view (keeps the config and the matcher's model)."""
+        self._views: list[_View] = []
+        self._half = self.config.initial_half_extents()
+        self._template: CuboidTemplate | None = None
+        self._refiner: GeometricRefiner | None = None
+        self._branch: ObjectBranch | None = None
+        self._branch_views: set[int] = set()
+        self._times: dict[str, float] = {}
+        self._rng = np.random.default_rng(self.config.seed)
+        if getattr(self, "_matcher", None) is None:
+            self._matcher = Matcher(self.config.matcher)
+        else:
+            self._matcher.forget()
+
+    def _tick(self, stage: str, t0: float) -> None:
+        self._times[stage] = self._times.get(stage, 0.0) + time.perf_counter() - t0
+
+    def stage_times(self) -> dict[str, float]:
+        """Wall seconds spent per stage so far (mask_align, matching, pnp, refine, ...)."""
+        return dict(self._times)
+
+    def estimates(self) -> list[ViewEstimate]:
+        """Current best estimate per view, in add order."""
+        return [v.estimate for v in self._views]
+
+    @property
+    def half_extents(self) -> np.ndarray:
+        """[3] current cuboid half extents (probe units or metres)."""
+        if self._refiner is not None:
+            return self._refiner.half_extents()
+        return self._half.copy()
+
+    def _registered(self) -> list[int]:
+        return [k for k, v in enumerate(self._views) if v.estimate.registered]
+
+    def _aabb(self) -> np.ndarray:
+        h = self.half_extents
+        margin = (self.config.probe.padding - 1.0) * h.max()
+        return np.stack([-(h + margin), h + margin])
+
+    def _sdf_fn(self) -> Callable[[torch.Tensor], torch.Tensor]:
+        if self._branch is not None:
+            return self._branch.sdf
+        if self._refiner is not None:
+            return self._refiner.sdf
+        if self._template is None:
+            self._template = CuboidTemplate(self._half, self.config.probe.resolution, self.config.probe.padding,
+                                            device=self.config.device)
+        return self._template.sdf
+
+    # -- adding views ---------------------------------------------------------------------
+    def add_view(self, frame: Frame) -> ViewEstimate:
+        """Register one view (first: mask alignment; later: match + lift + PnP). Never raises on bad input."""
+        index = len(self._views)
+        cam = frame.camera
+        mask = undistort_image(np.asarray(frame.mask, dtype=bool), cam, nearest=True)
+        view = _View(frame=frame, mask=mask, K=np.asarray(cam.K, dtype=np.float64),
+                     estimate=ViewEstimate(frame.stamp, False, None, "not processed", 0, 0.0))
+        self._views.append(view)
+        try:
+            view.estimate = self._register(index)
+        except RegistrationError as exc:
+            view.estimate = ViewEstimate(frame.stamp, False, None, str(exc), 0, 0.0)
+        if view.estimate.registered:
+            self._refiner = None  # the problem changed; rebuilt lazily from the current poses
+        return view.estimate
+
+    def retry_unregistered(self) -> list[ViewEstimate]:
+        """Try again every view that failed (more views may be posed now); returns the estimates."""
+        for k, v in enumerate(self._views):
+            if not v.estimate.registered and self._registered():
+                try:
+                    est = self._register(k)
+                except RegistrationError as exc:
+                    est = ViewEstimate(v.frame.stamp, False, None, str(exc), 0, 0.0)
+                if est.registered:
+                    v.estimate = est
+                    self._refiner = None
+        return self.estimates()
+
+    def _register(self, index: int) -> ViewEstimate:
+        view = self._views[index]
+        stamp = view.frame.stamp
+        n_px = int(view.mask.sum())
+        if n_px < self.config.probe.min_mask_px:
+            raise RegistrationError(f"view {stamp}: probe not visible (mask has {n_px} pixels, "
+                                    f"need {self.config.probe.min_mask_px})")
+        if view.frame.rgb.shape[:2] != view.mask.shape:
+            raise RegistrationError(f"view {stamp}: mask {view.mask.shape} and image {view.frame.rgb.shape[:2]} differ in size")
+        posed = [k for k in self._registered() if k != index]
+        if not posed:
+            return self._register_first(index)
+        return self._register_pnp(index, posed)
+
+    def _register_first(self, index: int) -> ViewEstimate:
+        view = self._views[index]
+        t0 = time.perf_counter()
+        res = align_first_view(view.mask, view.K, self._half, self.config.mask_align,
+                               fit_aspect=None if not self.config.metric else False)
+        self._tick("mask_align", t0)
+        if res.iou < self.config.probe.min_first_iou:
+            raise RegistrationError(f"view {view.frame.stamp}: degenerate probe, best cuboid silhouette IoU "
+                                    f"{res.iou:.2f} < {self.config.probe.min_first_iou}")
+        if not self.config.metric:
+            self._half = res.half_extents / res.half_extents.max()
+        self._template = None
+        return ViewEstimate(view.frame.stamp, True, res.T_probe_camera, f"mask alignment (IoU {res.iou:.3f})",
+                            0, float(res.iou))
+
+    def _match(self, a: int, b: int) -> Matches:
+        """Undistorted probe matches, uv_a in view a and uv_b in view b."""
+        va, vb = self._views[a], self._views[b]
+        t0 = time.perf_counter()
+        m = self._matcher.match(a, va.frame.rgb, va.frame.mask, b, vb.frame.rgb, vb.frame.mask, region="probe")
+        self._tick("matching", t0)
+        return Matches(undistort_uv(m.uv_a, va.frame.camera), undistort_uv(m.uv_b, vb.frame.camera), m.confidence)
+
+    def _register_pnp(self, index: int, posed: list[int]) -> ViewEstimate:
+        view = self._views[index]
+        stamp = view.frame.stamp
+        matches = {k: self._match(k, index) for k in posed}
+        t0 = time.perf_counter()
+        reg = register_view(view.K, [PosedView(k, self._views[k].estimate.T_probe_camera, self._views[k].K) for k in posed],
+                            matches, self._sdf_fn(), self._aabb(), float(np.linalg.norm(self.half_extents)),
+                            self.config.pnp, self.config.lift, seed=self.config.seed + index)
+        self._tick("pnp", t0)
+        if not reg.pnp.ok:
+            raise RegistrationError(f"view {stamp}: {reg.pnp.reason} ({reg.n_matches} probe matches, "
+                                    f"{reg.n_lifted} on the probe)")
+        view.matches = {k: matches[k].subset(reg.per_view_inliers[k]) for k in posed}
+        T = reg.pnp.T_probe_camera
+        mode = self.config.init_mode
+        if mode == "identity":
+            T = self._views[posed[-1]].estimate.T_probe_camera.copy()
+        elif mode == "noisy_pnp":
+            T = self._perturb(T)
+        reason = {"pnp": "registered by PnP", "identity": "registered (initialised at the previous view's pose)",
+                  "noisy_pnp": "registered by PnP (+ noise)"}[mode]
+        return ViewEstimate(stamp, True, T, f"{reason}: {reg.pnp.n_inliers} inliers, {reg.pnp.median_px:.2f} px median",
+                            reg.pnp.n_inliers, reg.pnp.inlier_ratio)
+
+    def _perturb(self, T: np.ndarray) -> np.ndarray:
+        s = self.config.init_noise
+        dist = float(np.linalg.norm(T[:3, 3]))
+        xi = np.concatenate([self._rng.normal(size=3) * s / np.sqrt(3), self._rng.normal(size=3) * s * dist / np.sqrt(3)])
+        return T @ se3.se3_exp(xi)
+
+    # -- refinement -----------------------------------------------------------------------
+    def pair_matches(self) -> list[PairMatches]:
+        """All stored (inlier) probe matches between registered views."""
+        reg = set(self._registered())
+        out = []
+        for j in sorted(reg):
+            for i, m in self._views[j].matches.items():
+                if i in reg and len(m):
+                    out.append(PairMatches(i, j, m.uv_a, m.uv_b, m.confidence))
+        return out
+
+    def _build_refiner(self) -> GeometricRefiner | None:
+        reg = self._registered()
+        if len(reg) < 2:
+            return None
+        poses = {k: self._views[k].estimate.T_probe_camera for k in reg}
+        Ks = {k: self._views[k].K for k in reg}
+        return GeometricRefiner(poses, Ks, self.pair_matches(), self.half_extents, self.config.metric,
+                                self.config.refine.geometric)
+
+    def refine(self, max_steps: int | None = None, should_stop: Callable[[], bool] | None = None,
+               on_progress: Callable[[list[ViewEstimate], dict], None] | None = None) -> None:
+        """Anytime joint refinement of all registered poses (and the cuboid); callable repeatedly.
+
+        Checks should_stop() before every step; on_progress(estimates, losses) after every step.
+        """
+        steps = self.config.refine.max_steps if max_steps is None else int(max_steps)
+        if self._refiner is None:
+            self._refiner = self._build_refiner()
+        if self._refiner is None:
+            return
+        for _ in range(steps):
+            if should_stop is not None and should_stop():
+                break
+            t0 = time.perf_counter()
+            terms = self._refiner.step()
+            for k, T in self._refiner.poses().items():
+                self._views[k].estimate.T_probe_camera = T
+            if self._factory is not None:
+                terms.update(self._step_branch())
+            self._tick("refine", t0)
+            if on_progress is not None:
+                on_progress(self.estimates(), terms)
+
+    def _step_branch(self) -> dict[str, float]:
+        if self._branch is None:
+            self._branch = self._factory(self.config, self.half_extents)
+        for k in self._registered():
+            if k not in self._branch_views:
+                self._branch.add_view(k, self._views[k].frame, self._views[k].estimate.T_probe_camera)
+                self._branch_views.add(k)
+        self._branch.set_matches(self.pair_matches())
+        terms = {f"object/{k}": v for k, v in self._branch.step().items()}
+        for k in self._branch_views:
+            self._views[k].estimate.T_probe_camera = np.asarray(self._branch.T_probe_camera(k), dtype=np.float64)
+        return terms
+
+    # -- outputs --------------------------------------------------------------------------
+    def probe_mesh(self, resolution: int = 96) -> tuple[np.ndarray, np.ndarray]:
+        """verts [V,3], faces [F,3] of the probe's current SDF, probe frame."""
+        t0 = time.perf_counter()
+        out = extract_mesh(self._sdf_fn(), self._aabb(), resolution)
+        self._tick("mesh", t0)
+        return out
+
+    def render(self, T_probe_camera: np.ndarray, camera: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+        """rgb uint8 [H,W,3] and depth float32 [H,W] (camera z, 0 = no probe) of the probe from a camera.
+
+        Colour is borrowed from the registered view whose direction to the probe is closest
+        (surface points projected into it); the learned object branch, when present, renders instead.
+        """
+        if self._branch is not None and hasattr(self._branch, "render"):
+            return self._branch.render(T_probe_camera, camera)
+        H, W = camera.height, camera.width
+        uv = pixel_grid(H, W)
+        T = torch.as_tensor(T_probe_camera, dtype=torch.float32)
+        with torch.no_grad():
+            o, d = camera_rays(T, torch.as_tensor(camera.K, dtype=torch.float32), torch.as_tensor(uv, dtype=torch.float32))
+            far = float(np.linalg.norm(T_probe_camera[:3, 3]) + 2 * np.abs(self._aabb()).max())
+            pts, t, hit = raycast_surface(self._sdf_fn(), o, d, 0.0, far, 128,
+                                          aabb=torch.as_tensor(self._aabb(), dtype=torch.float32), n_secant=2)
+        pts = pts.double().numpy()
+        hit = hit.numpy()
+        _, z = project(pts, T_probe_camera, camera.K)
+        depth = np.where(hit, z, 0.0).astype(np.float32).reshape(H, W)
+        rgb = np.zeros((H * W, 3), np.uint8)
+        reg = self._registered()
+        if reg and hit.any():
+            c = T_probe_camera[:3, 3] / max(np.linalg.norm(T_probe_camera[:3, 3]), 1e-9)
+            best = max(reg, key=lambda k: float(c @ self._views[k].estimate.T_probe_camera[:3, 3]
+                                                / np.linalg.norm(self._views[k].estimate.T_probe_camera[:3, 3])))
+            src = self._views[best]
+            uv_s, _ = project(pts[hit], src.estimate.T_probe_camera, src.K)
+            hs, ws = src.frame.rgb.shape[:2]
+            cc = np.clip(np.round(uv_s[:, 0]).astype(int), 0, ws - 1)
+            rr = np.clip(np.round(uv_s[:, 1]).astype(int), 0, hs - 1)
+            rgb[hit] = undistort_image(src.frame.rgb, src.frame.camera)[rr, cc]
+        return rgb.reshape(H, W, 3), depth
+
+
+@dataclass
+class PipelineRun:
+    """Result of estimate_capture."""
+
+    estimates: list[ViewEstimate]
+    stage_times: dict[str, float]
+    """Wall seconds per stage, plus first_poses (all add_view calls) and final_poses (through refinement)."""
+    pipeline: PoseProbePipeline
+    first_estimates: list[ViewEstimate] = field(default_factory=list)
+    """Estimates right after add_view (before refinement)."""
+
+
+def estimate_capture(frames: list[Frame], config: PipelineConfig | None = None,
+                     progress: Callable[[list[ViewEstimate], dict], None] | None = None,
+                     object_branch_factory: ObjectBranchFactory | None = None,
+                     max_steps: int | None = None, steps_per_view: int = 3) -> PipelineRun:
+    """Run add_view on every frame (a few refinement steps after each newly registered view, as the
+    paper's incremental scheme does; failures retried once), then refine; returns estimates and stage times."""
+    pipe = PoseProbePipeline(config, object_branch_factory)
+    t0 = time.perf_counter()
+    for f in frames:
+        est = pipe.add_view(f)
+        if est.registered and steps_per_view > 0:
+            pipe.refine(max_steps=steps_per_view)
+    pipe.retry_unregistered()
+    t_first = time.perf_counter() - t0
+    first = [ViewEstimate(e.stamp, e.registered, None if e.T_probe_camera is None else e.T_probe_camera.copy(),
+                          e.reason, e.n_inliers, e.confidence) for e in pipe.estimates()]
+    pipe.refine(max_steps=max_steps, on_progress=progress)
+    times = pipe.stage_times()
+    times["first_poses"] = t_first
+    times["final_poses"] = time.perf_counter() - t0
+    return PipelineRun(estimates=pipe.estimates(), stage_times=times, pipeline=pipe, first_estimates=first)
