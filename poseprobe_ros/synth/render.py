@@ -23,9 +23,9 @@ class RenderConfig:
 
     supersample: int = 2
     """Samples per pixel side (2 = 2x2 anti-aliasing); the mask uses the pixel centre only."""
-    ambient: float = 0.35
+    ambient: float = 0.45
     """Ambient light term added to every surface."""
-    diffuse: float = 0.8
+    diffuse: float = 0.7
     """Strength of the directional light (Lambert, n . l)."""
     shadows: bool = True
     """Cast shadow rays towards the light against every object but the room."""

@@ -30,7 +30,7 @@ class SceneConfig:
     """Probe shape: "box" (cuboid), "can" (cylinder) or "toy" (2-4 boxes/spheres/cylinders)."""
     n_distractors: tuple[int, int] = (2, 4)
     """Inclusive range of distractor objects placed on the table."""
-    texture_px: int = 256
+    texture_px: int = 512
     """Side length of the square textures (probe faces, distractors, room tiles)."""
     world_offset_m: tuple[float, float] = (0.3, 1.0)
     """Range of the distance between the world origin and the scene origin."""
@@ -106,6 +106,14 @@ def _probe_material(rng: np.random.Generator, size: int, n_faces: int) -> Materi
     return Material(tuple(tx.random_surface(rng, size, names=(order[k % len(order)],)) for k in range(n_faces)))
 
 
+def _cylinder_material(rng: np.random.Generator, size: int, radius: float, half_height: float) -> Material:
+    """Side: a strip of photo crops about as wide (per crop) as the cylinder is tall; caps: photos."""
+    n = int(np.clip(np.round(2 * np.pi * radius / (2 * half_height)), 3, 6))
+    side = tx.label_strip(rng, size // 2, n)
+    caps = _probe_material(rng, size, 2).textures
+    return Material((side, *caps))
+
+
 def _toy_parts(rng: np.random.Generator, size: int) -> list[Primitive]:
     """2-4 primitives that touch or interpenetrate, in a toy frame with the base on z = 0."""
     bw, bd, bh = rng.uniform(0.06, 0.13), rng.uniform(0.05, 0.11), rng.uniform(0.04, 0.09)
@@ -114,7 +122,7 @@ def _toy_parts(rng: np.random.Generator, size: int) -> list[Primitive]:
         parts.append(Box(_T(t=(0, 0, bh / 2)), _probe_material(rng, size, 6), "toy_base", half=np.array([bw, bd, bh]) / 2))
     else:
         r = min(bw, bd) / 2
-        parts.append(Cylinder(_T(t=(0, 0, bh / 2)), _probe_material(rng, size, 3), "toy_base", radius=r, half_height=bh / 2))
+        parts.append(Cylinder(_T(t=(0, 0, bh / 2)), _cylinder_material(rng, size, r, bh / 2), "toy_base", radius=r, half_height=bh / 2))
         bw = bd = 2 * r
     n_parts = int(rng.integers(2, 5))
     # second part sits on top of the base
@@ -130,7 +138,7 @@ def _toy_parts(rng: np.random.Generator, size: int) -> list[Primitive]:
         top = bh + 2 * h[2]
     else:
         r, hh = rng.uniform(0.3, 0.45) * min(bw, bd), rng.uniform(0.02, 0.04)
-        parts.append(Cylinder(_T(t=(ox, oy, bh + hh)), _probe_material(rng, size, 3), "toy_head", radius=r, half_height=hh))
+        parts.append(Cylinder(_T(t=(ox, oy, bh + hh)), _cylinder_material(rng, size, r, hh), "toy_head", radius=r, half_height=hh))
         top = bh + 2 * hh
     # further parts: horizontal arms out of the base's sides, or a knob on top
     for k in range(n_parts - 2):
@@ -161,7 +169,7 @@ def _make_probe(rng: np.random.Generator, kind: str, size: int) -> tuple[list[Pr
         return [Box(_T(), _probe_material(rng, size, 6), "probe", half=half)], 2 * half
     if kind == "can":
         r, hh = rng.uniform(0.03, 0.06), rng.uniform(0.05, 0.11)
-        return [Cylinder(_T(), _probe_material(rng, size, 3), "probe", radius=r, half_height=hh)], np.array([2 * r, 2 * r, 2 * hh])
+        return [Cylinder(_T(), _cylinder_material(rng, size, r, hh), "probe", radius=r, half_height=hh)], np.array([2 * r, 2 * r, 2 * hh])
     parts = _toy_parts(rng, size)
     lo, hi = _bbox(parts)
     centre = (lo + hi) / 2

@@ -35,11 +35,12 @@ def _resize(img: np.ndarray, size: int) -> np.ndarray:
     return cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA).astype(np.float32)
 
 
-def photo_crop(rng: np.random.Generator, size: int, names: tuple[str, ...] = PHOTOS) -> np.ndarray:
-    """A random square crop (40-100 % of the shorter side) of a random colour photo."""
+def photo_crop(rng: np.random.Generator, size: int, names: tuple[str, ...] = PHOTOS,
+               min_frac: float = 0.5) -> np.ndarray:
+    """A random square crop (min_frac-100 % of the shorter side) of a random colour photo."""
     img = _photo(str(rng.choice(names)))
     h, w = img.shape[:2]
-    side = int(min(h, w) * rng.uniform(0.4, 1.0))
+    side = int(min(h, w) * rng.uniform(min_frac, 1.0))
     y0 = int(rng.integers(0, h - side + 1))
     x0 = int(rng.integers(0, w - side + 1))
     return _resize(img[y0 : y0 + side, x0 : x0 + side], size)
@@ -71,9 +72,10 @@ def fractal_noise(rng: np.random.Generator, size: int, octaves: int = 5, base: i
     return np.clip((out - out.min()) / (np.ptp(out) + 1e-6), 0.0, 1.0)
 
 
-def palette_noise(rng: np.random.Generator, size: int) -> np.ndarray:
+def palette_noise(rng: np.random.Generator, size: int, base: int | None = None) -> np.ndarray:
     """Fractal noise mapped through a random three-colour palette (marble/cloud look)."""
-    n = fractal_noise(rng, size, octaves=6, base=int(rng.integers(2, 6)))[:, :, None]
+    base = int(rng.integers(2, 6)) if base is None else base
+    n = fractal_noise(rng, size, octaves=6, base=base)[:, :, None]
     c = rng.random((3, 3)).astype(np.float32)
     lo = np.clip(1.0 - 2.0 * n, 0, 1)
     hi = np.clip(2.0 * n - 1.0, 0, 1)
@@ -110,15 +112,19 @@ def tiles(rng: np.random.Generator, size: int) -> np.ndarray:
     return np.clip(np.where(grout, 0.8, img), 0, 1).astype(np.float32)
 
 
-def random_surface(rng: np.random.Generator, size: int, photo_weight: float = 0.8,
+def random_surface(rng: np.random.Generator, size: int, photo_weight: float = 0.85,
                    names: tuple[str, ...] = PROBE_PHOTOS) -> np.ndarray:
-    """A rich texture for the probe: a crop of one of `names` most of the time, else procedural."""
-    r = rng.random()
-    if r < photo_weight:
+    """A rich texture for the probe: a crop of one of `names` most of the time, else fine-grained
+    procedural noise (high base frequency: smooth clouds would give matchers nothing to hold)."""
+    if rng.random() < photo_weight:
         return photo_crop(rng, size, names)
-    if r < photo_weight + (1 - photo_weight) / 2:
-        return palette_noise(rng, size)
-    return tiles(rng, size)
+    return palette_noise(rng, size, base=int(rng.integers(8, 16)))
+
+
+def label_strip(rng: np.random.Generator, size: int, n: int, names: tuple[str, ...] = PROBE_PHOTOS) -> np.ndarray:
+    """n photo crops side by side, [size, n*size, 3]: a detailed label to wrap around a cylinder."""
+    order = [str(x) for x in rng.permutation(names)]
+    return np.concatenate([photo_crop(rng, size, (order[k % len(order)],)) for k in range(n)], axis=1)
 
 
 def wall_texture(rng: np.random.Generator, size: int) -> np.ndarray:

@@ -130,3 +130,26 @@ def test_depth_back_projects_onto_the_probe_surface():
         p_probe = T_probe_world[:3, :3] @ p_world + T_probe_world[:3, 3:4]
         linf = np.abs(p_probe / half[:, None]).max(axis=0)  # 1 on the surface of the box
         assert np.abs(linf - 1).max() < 1e-3
+
+
+def test_matches_on_the_probe_obey_the_ground_truth_epipolar_geometry():
+    """Image content and poses agree: SIFT matches inside the masks lie on the GT epipolar lines."""
+    from poseprobe_ros.synth.capture import CaptureConfig
+
+    cap = make_capture(CaptureConfig(seed=31, probe_kind="box", n_views=2, n_eval=0))
+    a, b = cap.train
+    sift = cv2.SIFT_create(2000)
+    ka, da = sift.detectAndCompute(cv2.cvtColor(a.image.rgb, cv2.COLOR_RGB2GRAY), a.image.mask.astype(np.uint8))
+    kb, db = sift.detectAndCompute(cv2.cvtColor(b.image.rgb, cv2.COLOR_RGB2GRAY), b.image.mask.astype(np.uint8))
+    good = [m[0] for m in cv2.BFMatcher().knnMatch(da, db, k=2) if m[0].distance < 0.8 * m[1].distance]
+    xa = np.array([[*ka[g.queryIdx].pt, 1.0] for g in good])
+    xb = np.array([[*kb[g.trainIdx].pt, 1.0] for g in good])
+    T_b_a = np.linalg.inv(b.T_world_camera) @ a.T_world_camera
+    t = T_b_a[:3, 3]
+    t_cross = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    K_inv = np.linalg.inv(cap.camera.K)
+    F = K_inv.T @ t_cross @ T_b_a[:3, :3] @ K_inv
+    lines = xa @ F.T  # epipolar lines of xa in image b
+    dist = np.abs((xb * lines).sum(axis=1)) / np.hypot(lines[:, 0], lines[:, 1])
+    assert (dist < 1.0).sum() >= 30
+    assert (dist < 1.0).mean() > 0.6
