@@ -85,6 +85,14 @@ class Primitive:
         normals = np.stack([R[k, 0] * n_local[0] + R[k, 1] * n_local[1] + R[k, 2] * n_local[2] for k in range(3)])
         return normals, uv, face
 
+    def contains(self, point: np.ndarray, margin: float = 0.0) -> bool:
+        """Whether a scene-frame point [3] lies inside the solid grown by `margin` metres."""
+        local = (np.asarray(point, float) - self.p) @ self.R
+        return self._contains_local(local, margin)
+
+    def _contains_local(self, p: np.ndarray, margin: float) -> bool:
+        raise NotImplementedError
+
     def sample_surface(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """n points [n,3] on the surface, in the scene frame (for projection checks)."""
         return self._sample_local(rng, n) @ self.R.T + self.p
@@ -160,6 +168,9 @@ class Box(Primitive):
                 uv[:, sel] = self._tile_uv(a[sel], b[sel], ha, hb)
         return n, uv, face
 
+    def _contains_local(self, p: np.ndarray, margin: float) -> bool:
+        return bool(np.all(np.abs(p) <= np.asarray(self.half) + margin))
+
     def _sample_local(self, rng: np.random.Generator, n: int) -> np.ndarray:
         h = np.asarray(self.half, float)
         areas = np.array([h[1] * h[2], h[1] * h[2], h[0] * h[2], h[0] * h[2], h[0] * h[1], h[0] * h[1]])
@@ -218,6 +229,9 @@ class Cylinder(Primitive):
         uv = np.where(cap[None], cap_uv, side_uv).astype(np.float32)
         return n, uv, face
 
+    def _contains_local(self, p: np.ndarray, margin: float) -> bool:
+        return bool(np.hypot(p[0], p[1]) <= self.radius + margin and abs(p[2]) <= self.half_height + margin)
+
     def _sample_local(self, rng: np.random.Generator, n: int) -> np.ndarray:
         r, hz = self.radius, self.half_height
         side_area, cap_area = 2 * np.pi * r * 2 * hz, np.pi * r * r
@@ -250,6 +264,9 @@ class Sphere(Primitive):
         u = np.arctan2(n[1], n[0]) / np.float32(2 * np.pi) + np.float32(0.5)
         v = np.arccos(np.clip(n[2], -1, 1)) / np.float32(np.pi)
         return n, np.stack([u, v]).astype(np.float32), np.zeros(len(x), np.int64)
+
+    def _contains_local(self, p: np.ndarray, margin: float) -> bool:
+        return bool(np.linalg.norm(p) <= self.radius + margin)
 
     def _sample_local(self, rng: np.random.Generator, n: int) -> np.ndarray:
         v = rng.normal(size=(n, 3))

@@ -129,6 +129,18 @@ def project(points: np.ndarray, camera: CameraIntrinsics, T_scene_camera: np.nda
     return uv.reshape(-1, 2), p_cam[:, 2]
 
 
+def _clear_of_objects(scene: Scene, point: np.ndarray, margin_m: float = 0.02) -> bool:
+    """Whether a camera centre lies `margin_m` clear of every object (and inside the room)."""
+    geo = scene.geometry
+    for i, obj in enumerate(geo.objects):
+        if i in geo.room_ids:
+            if not obj.contains(point, -margin_m):
+                return False
+        elif obj.contains(point, margin_m):
+            return False
+    return True
+
+
 def _place(rng: np.random.Generator, scene: Scene, camera: CameraIntrinsics, config: ViewConfig,
            surface: np.ndarray, az: float, el: float, fill: float | None = None,
            roll: float | None = None, aim: np.ndarray | None = None) -> ViewSpec | None:
@@ -142,6 +154,8 @@ def _place(rng: np.random.Generator, scene: Scene, camera: CameraIntrinsics, con
         dist = 2 * radius * f / (fill * camera.height)
         offset = aim if aim is not None else rng.normal(size=3) * config.aim_jitter * radius / np.sqrt(3)
         C = centre + dist * direction(az, el)
+        if not _clear_of_objects(scene, C):
+            return None
         T = look_at(C, centre + offset, roll)
         uv, z = project(surface, camera, T)
         m = config.margin_px
