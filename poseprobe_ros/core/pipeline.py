@@ -225,7 +225,7 @@ class PoseProbePipeline:
             T = self._views[posed[-1]].estimate.T_probe_camera.copy()
         elif mode == "noisy_pnp":
             T = self._perturb(T)
-        reason = {"pnp": "registered by PnP", "identity": "registered (initialised at the previous view's pose)",
+        reason = {"pnp": reg.pnp.reason, "identity": "registered (initialised at the previous view's pose)",
                   "noisy_pnp": "registered by PnP (+ noise)"}[mode]
         return ViewEstimate(stamp, True, T, f"{reason}: {reg.pnp.n_inliers} inliers, {reg.pnp.median_px:.2f} px median",
                             reg.pnp.n_inliers, reg.pnp.inlier_ratio)

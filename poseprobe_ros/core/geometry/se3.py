@@ -40,6 +40,12 @@ def hat(omega: torch.Tensor) -> torch.Tensor:
     ).reshape(*omega.shape[:-1], 3, 3)  # [*b,3,3]
 
 
+def hat_np(v) -> np.ndarray:
+    """Skew matrix [3,3] of a numpy 3-vector."""
+    x, y, z = np.asarray(v, dtype=np.float64).reshape(3)
+    return np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
+
+
 def _vee(W: torch.Tensor) -> torch.Tensor:
     return torch.stack([W[..., 2, 1], W[..., 0, 2], W[..., 1, 0]], dim=-1)  # [*b,3]
 
@@ -196,5 +202,6 @@ def is_se3(T, atol: float = 1e-6) -> bool:
 def rotation_angle_deg(R_a, R_b) -> float:
     """Geodesic angle (degrees) between two rotations [3,3]."""
     R = np.asarray(R_a, dtype=np.float64).T @ np.asarray(R_b, dtype=np.float64)
-    c = np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)
-    return float(np.degrees(np.arccos(c)))
+    c = (np.trace(R) - 1) / 2
+    s = np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2
+    return float(np.degrees(np.arctan2(s, c)))  # atan2 stays accurate near 0 and pi, unlike arccos

@@ -8,9 +8,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Callable
 
+import cv2
 import numpy as np
+import poselib
 import torch
 
+from ..geometry import se3
 from ..geometry.camera import camera_rays
 from ..probe.raycast import raycast_surface
 from .matching import Matches
@@ -68,7 +71,7 @@ class Registration:
 
 def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, Matches], sdf_fn: SdfFn,
                   aabb: np.ndarray, probe_radius: float, pnp_config: PnPConfig | None = None,
-                  lift_config: LiftConfig | None = None, seed: int = 0) -> Registration:
+                  lift_config: LiftConfig | None = None, seed: int = 0, use_relative_pose: bool = True) -> Registration:
     """Pose of a new view from its matches with already posed views.
 
     Args:
@@ -97,6 +100,18 @@ def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, 
         pts_all, uv_all = np.zeros((0, 3)), np.zeros((0, 2))
         owner_all, local_all = np.zeros(0, int), np.zeros(0, int)
     res = solve_pnp(pts_all, uv_all, K_new, probe_radius, pnp_config, seed=seed)
+    if res.ok and use_relative_pose:
+        # A box-shape-independent alternative: epipolar geometry with the best-matched posed view,
+        # scaled by the probe. Kept when it explains more matches epipolarly than the PnP pose.
+        best = max(posed, key=lambda v: len(matches.get(v.index, ())), default=None)
+        if best is not None and len(matches.get(best.index, ())) >= 12:
+            cand = relative_pose_candidate(best, matches[best.index], K_new, sdf_fn, aabb, lift_config)
+            if cand is not None:
+                n_pnp = epipolar_support(res.T_probe_camera, K_new, posed, matches)
+                n_rel = epipolar_support(cand, K_new, posed, matches)
+                if n_rel > n_pnp:
+                    res.T_probe_camera = cand
+                    res.reason = f"registered by relative pose ({n_rel} vs {n_pnp} epipolar inliers)"
     if not res.ok and n_matches == 0:
         res.reason = "no probe matches with any registered view"
     per_view = {}
@@ -107,5 +122,64 @@ def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, 
         flags = np.zeros(len(m), bool)
         sel = owner_all == view.index
         flags[local_all[sel]] = res.inliers[sel]
+        if res.ok and len(m):
+            # also keep matches that agree epipolarly with the accepted pose (shape-independent)
+            flags |= _sampson_px(view.T_probe_camera, view.K, res.T_probe_camera, K_new, m.uv_a, m.uv_b) < 1.5
         per_view[view.index] = flags
     return Registration(pnp=res, n_matches=n_matches, n_lifted=len(pts_all), per_view_inliers=per_view)
+
+
+def _sampson_px(T_probe_a, K_a, T_probe_b, K_b, uv_a, uv_b) -> np.ndarray:
+    """Sampson distance (pixels, approximately) of matches under the two poses."""
+    T_b_a = se3.invert(T_probe_b) @ T_probe_a
+    R, t = T_b_a[:3, :3], T_b_a[:3, 3]
+    E = se3.hat_np(t) @ R
+    F = np.linalg.inv(K_b).T @ E @ np.linalg.inv(K_a)
+    xa = np.c_[uv_a, np.ones(len(uv_a))]
+    xb = np.c_[uv_b, np.ones(len(uv_b))]
+    Fx = xa @ F.T
+    Ftx = xb @ F
+    num = np.sum(xb * Fx, axis=1) ** 2
+    den = Fx[:, 0] ** 2 + Fx[:, 1] ** 2 + Ftx[:, 0] ** 2 + Ftx[:, 1] ** 2
+    return np.sqrt(num / np.maximum(den, 1e-18))
+
+
+def epipolar_support(T_new: np.ndarray, K_new: np.ndarray, posed: list[PosedView], matches: dict[int, Matches],
+                     px: float = 1.5) -> int:
+    """Matches with every posed view that are epipolar-consistent (< px) with a candidate pose."""
+    n = 0
+    for v in posed:
+        m = matches.get(v.index)
+        if m is None or len(m) == 0:
+            continue
+        n += int((_sampson_px(v.T_probe_camera, v.K, T_new, K_new, m.uv_a, m.uv_b) < px).sum())
+    return n
+
+
+def relative_pose_candidate(view: PosedView, m: Matches, K_new: np.ndarray, sdf_fn: SdfFn, aabb: np.ndarray,
+                            lift_config: LiftConfig | None = None, max_epipolar_px: float = 1.5) -> np.ndarray | None:
+    """T_probe_camera of the new view from the essential matrix with one posed view, its baseline scaled
+    so that triangulated depths match the probe surface (median ratio)."""
+    def cam(K):
+        return {"model": "PINHOLE", "width": 0, "height": 0, "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]}
+
+    pose, info = poselib.estimate_relative_pose(m.uv_a, m.uv_b, cam(view.K), cam(K_new),
+                                                {"max_epipolar_error": max_epipolar_px})
+    inl = np.asarray(info.get("inliers", []), bool)
+    if inl.sum() < 12:
+        return None
+    R, t = pose.R, pose.t  # x_new = R x_posed + t, |t| = 1
+    P_a = view.K @ np.c_[np.eye(3), np.zeros(3)]
+    P_b = K_new @ np.c_[R, t]
+    X = cv2.triangulatePoints(P_a, P_b, m.uv_a[inl].T, m.uv_b[inl].T)
+    z_tri = X[2] / X[3]
+    pts, hit = lift_pixels(sdf_fn, view.T_probe_camera, view.K, m.uv_a[inl], aabb, lift_config)
+    z_probe = ((pts - view.T_probe_camera[:3, 3]) @ view.T_probe_camera[:3, :3])[:, 2]
+    ok = hit & (z_tri > 0)
+    if ok.sum() < 8:
+        return None
+    scale = float(np.median(z_probe[ok] / z_tri[ok]))
+    T_new_posed = np.eye(4)
+    T_new_posed[:3, :3] = R
+    T_new_posed[:3, 3] = scale * t
+    return view.T_probe_camera @ se3.invert(T_new_posed)
