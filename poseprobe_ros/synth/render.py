@@ -149,25 +149,24 @@ def occluded(objects: list[Primitive], origins: np.ndarray, dirs: np.ndarray, su
 
 
 def bilinear(tex: np.ndarray, uv: np.ndarray, wrap: bool) -> np.ndarray:
-    """Bilinear texture lookup [N,3] at uv [2,N] (u right, v down, texel centres at (i+0.5)/size)."""
+    """Bilinear texture lookup [N,3] at uv [2,N] (u right, v down, texel centres at (i+0.5)/size).
+
+    cv2.remap does the filtering (1/32-texel weights); `wrap` repeats the texture, else edges clamp.
+    """
     h, w = tex.shape[:2]
     x = uv[0] * np.float32(w) - np.float32(0.5)
     y = uv[1] * np.float32(h) - np.float32(0.5)
-    x0 = np.floor(x)
-    y0 = np.floor(y)
-    fx = (x - x0)[:, None]
-    fy = (y - y0)[:, None]
-    x0 = x0.astype(np.int64)
-    y0 = y0.astype(np.int64)
     if wrap:
-        xs, ys = (x0 % w, (x0 + 1) % w), (y0 % h, (y0 + 1) % h)
-    else:
-        xs, ys = (np.clip(x0, 0, w - 1), np.clip(x0 + 1, 0, w - 1)), (np.clip(y0, 0, h - 1), np.clip(y0 + 1, 0, h - 1))
-    flat = tex.reshape(-1, 3)
-    r0, r1 = ys[0] * w, ys[1] * w
-    top = flat[r0 + xs[0]] * (1 - fx) + flat[r0 + xs[1]] * fx
-    bottom = flat[r1 + xs[0]] * (1 - fx) + flat[r1 + xs[1]] * fx
-    return top * (1 - fy) + bottom * fy
+        x = np.mod(x, np.float32(w))
+        y = np.mod(y, np.float32(h))
+    n, cols = len(x), 1024
+    rows = -(-n // cols)
+    pad = rows * cols - n
+    map_x = np.pad(x, (0, pad)).reshape(rows, cols)  # remap wants 2-D maps below 32767 a side
+    map_y = np.pad(y, (0, pad)).reshape(rows, cols)
+    border = cv2.BORDER_WRAP if wrap else cv2.BORDER_REPLICATE
+    out = cv2.remap(tex, map_x, map_y, cv2.INTER_LINEAR, borderMode=border)
+    return out.reshape(-1, 3)[:n]
 
 
 def shade(scene: SceneGeometry, origin: np.ndarray, dirs: np.ndarray, t: np.ndarray, ids: np.ndarray,
