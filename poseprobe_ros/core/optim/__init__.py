@@ -1,0 +1,1 @@
+"""Optimisation of the object branch: per-view pose deltas and the staged joint refinement."""
