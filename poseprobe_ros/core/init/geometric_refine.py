@@ -33,7 +33,8 @@ class GeometricRefineConfig:
     lbfgs_iters: int = 10
     """L-BFGS iterations per refinement step."""
     outlier_px: float = 6.0
-    """Matches whose projection distance exceeds this (after the first steps) are dropped."""
+    """Matches whose projection distance exceeds max(outlier_px, 3 x the median distance) are dropped
+    (from step 5 on; earlier, a wrong cuboid makes correct matches look like outliers)."""
     fit_extents: bool = True
     """Learn the cuboid's proportions when its size is unknown."""
     fix_first_view: bool = False
@@ -160,15 +161,18 @@ class GeometricRefiner:
         geo = dsum / wsum.clamp_min(1e-9)
         ray = hsum / max(n_rays, 1)
         total = geo + self.config.ray_weight * ray
-        return total, {"geo_dis": float(geo), "ray_dis": float(ray), "total": float(total)}, dists
+        return total, {"geo_dis": float(geo.detach()), "ray_dis": float(ray.detach()), "total": float(total.detach())}, dists
 
     def reject_outliers(self) -> int:
         """Deactivate matches whose projection distance exceeds outlier_px; returns how many stay active."""
         with torch.no_grad():
             _, _, dists = self.losses()
         n = 0
+        allowed = torch.cat([d[a] for d, a in zip(dists, self.active)]) if dists else torch.zeros(0)
+        allowed = allowed[allowed < 1e5]
+        thr = max(self.config.outlier_px, 3.0 * float(allowed.median())) if len(allowed) else self.config.outlier_px
         for k, dist in enumerate(dists):
-            self.active[k] = dist < self.config.outlier_px
+            self.active[k] = dist < thr
             n += int(self.active[k].sum())
         self._new_optimizer()  # the objective changed: old curvature pairs no longer apply
         return n
@@ -186,7 +190,7 @@ class GeometricRefiner:
 
         self.opt.step(closure)
         self.n_steps += 1
-        if self.n_steps in (2, 4) or self.n_steps % 5 == 0:
+        if self.n_steps % 5 == 0:
             self.reject_outliers()
         with torch.no_grad():
             _, terms, _ = self.losses()

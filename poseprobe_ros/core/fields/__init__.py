@@ -1,0 +1,1 @@
+"""Neural fields of the object and scene branches."""

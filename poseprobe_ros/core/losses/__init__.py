@@ -1,0 +1,1 @@
+"""Loss terms of the object and scene branches."""

@@ -1,0 +1,123 @@
+"""Standalone scene-branch training (subsec:stage_1) under a wall-clock budget, for benchmarks and tests."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+
+from ..types import Frame
+from .branch import SceneBranch, SceneBranchConfig, SceneLoss
+
+
+@dataclass
+class SceneTrainStats:
+    """What a training run did."""
+
+    steps: int = 0
+    wall_s: float = 0.0
+    step_s: float = 0.0
+    final_losses: dict[str, float] = field(default_factory=dict)
+
+
+def downscale_frame(frame: Frame, factor: int) -> Frame:
+    """The frame at 1/factor resolution (area-averaged image, nearest mask, K rescaled about pixel centres)."""
+    if factor == 1:
+        return frame
+    import cv2
+
+    cam = frame.camera
+    w, h = cam.width // factor, cam.height // factor
+    K = np.asarray(cam.K, dtype=np.float64).copy()
+    K[0, 0] /= factor
+    K[1, 1] /= factor
+    K[0, 1] /= factor
+    K[0, 2] = (K[0, 2] + 0.5) / factor - 0.5
+    K[1, 2] = (K[1, 2] + 0.5) / factor - 0.5
+    rgb = cv2.resize(frame.rgb[: h * factor, : w * factor], (w, h), interpolation=cv2.INTER_AREA)
+    mask = frame.mask[: h * factor: factor, : w * factor: factor]
+    return replace(frame, rgb=rgb, mask=mask, camera=replace(cam, K=K, width=w, height=h))
+
+
+def fixed_pose_fn(T_probe_camera_list: Sequence[np.ndarray]) -> Callable[[int], torch.Tensor]:
+    """pose_fn over constant poses [4,4] (no pose refinement)."""
+    poses = [torch.as_tensor(np.asarray(T), dtype=torch.float32) for T in T_probe_camera_list]
+    return lambda index: poses[index]
+
+
+def train_scene(frames: Sequence[Frame], poses, config: SceneBranchConfig | None = None,
+                budget_s: float = 600.0, matches: Sequence[tuple[int, int, object]] | None = None,
+                pose_parameters: Sequence[torch.Tensor] | None = None, pose_lr: float = 1e-3,
+                max_steps: int | None = None, calibrate_steps: int = 8,
+                log: Callable[[str], None] | None = None) -> tuple[SceneBranch, SceneTrainStats]:
+    """Train the scene branch on `frames` within `budget_s` seconds.
+
+    Args:
+        frames: training views; view index = position in the list.
+        poses: list of T_probe_camera [4,4] (fixed) or a differentiable pose_fn(index).
+        config: branch config; `total_steps` is replaced by what fits the budget (after timing
+            the first `calibrate_steps` steps) unless `max_steps` is given.
+        matches: (index_a, index_b, Matches) full-image matches for L_GeoSce.
+        pose_parameters: tensors behind a pose_fn, refined in the first pose_fraction.
+    Returns:
+        the trained branch and its stats.
+    """
+    torch.set_flush_denormal(True)
+    config = config or SceneBranchConfig()
+    pose_fn = poses if callable(poses) else fixed_pose_fn(poses)
+    if max_steps is not None:
+        config = replace(config, total_steps=int(max_steps))
+    branch = SceneBranch(pose_fn, config)
+    for i, frame in enumerate(frames):
+        branch.add_view(i, frame)
+    if matches:
+        branch.set_matches(matches)
+    groups = branch.parameter_groups()
+    if pose_parameters:
+        groups.append({"name": "poses", "params": list(pose_parameters), "lr": pose_lr})
+    opt = torch.optim.Adam(groups, fused=True) if branch.device.type in ("cpu", "cuda") else torch.optim.Adam(groups)
+    pose_lr_end = pose_lr * 0.1  # paper: camera lr 1e-3 -> 1e-4
+    t0 = time.perf_counter()
+    step = 0
+    losses: dict = {}
+    t_cal = t0
+    while True:
+        if step == 2:
+            t_cal = time.perf_counter()  # the first steps also extract features: not representative
+        if step == calibrate_steps and max_steps is None:
+            per_step = (time.perf_counter() - t_cal) / max(step - 2, 1)
+            remaining = budget_s - (time.perf_counter() - t0)
+            branch.config.total_steps = max(step + 1, step + int(remaining / per_step))
+            if log:
+                log(f"{per_step * 1e3:.0f} ms/step -> {branch.config.total_steps} steps in {budget_s:.0f} s")
+        if step >= branch.config.total_steps:
+            break
+        frac = step / max(branch.config.total_steps, 1)
+        for g in opt.param_groups:
+            if g["name"] == "poses":
+                g["lr"] = pose_lr * (pose_lr_end / pose_lr) ** min(frac / config.pose_fraction, 1.0)
+            else:
+                g["lr"] = branch.learning_rate(step)
+        opt.zero_grad(set_to_none=True)
+        losses = branch.loss(step)
+        total = sum(losses.values())
+        total.backward()
+        if not branch.poses_trainable(step):
+            for g in opt.param_groups:
+                if g["name"] == "poses":
+                    for p in g["params"]:
+                        p.grad = None
+        opt.step()
+        step += 1
+        if log and step % 200 == 0:
+            log(f"step {step}/{branch.config.total_steps} " + " ".join(
+                f"{k.value}={v.item():.4g}" for k, v in losses.items()))
+    wall = time.perf_counter() - t0
+    stats = SceneTrainStats(steps=step, wall_s=wall, step_s=wall / max(step, 1),
+                            final_losses={k.value: float(v.detach()) for k, v in losses.items()})
+    return branch, stats
+
+
+__all__ = ["train_scene", "fixed_pose_fn", "downscale_frame", "SceneTrainStats", "SceneLoss"]

@@ -1,0 +1,95 @@
+"""The pose pipeline on the shared synthetic 3-view bag: every view registered, accurate after a small budget,
+no ground-truth leakage (identical poses without it), bad views reported with a reason."""
+from __future__ import annotations
+
+import copy
+import time
+
+import numpy as np
+import pytest
+
+from pipeline_bag_loader import SHARED_BAGS, load_capture
+from poseprobe_ros.core.config import PipelineConfig
+from poseprobe_ros.core.errors import ConfigError
+from poseprobe_ros.core.evaluation import evaluate_poses
+from poseprobe_ros.core.pipeline import PoseProbePipeline, estimate_capture
+from poseprobe_ros.core.types import Frame
+
+BAG = SHARED_BAGS / "synth_box_3view.mcap"
+ROT_BOUND_DEG = 5.0  # mean rotation error after a 3+6 step budget (measured ~3 deg; target 0.5 with full budget)
+
+pytestmark = pytest.mark.skipif(not BAG.exists(), reason=f"{BAG} not present")
+
+
+@pytest.fixture(scope="module")
+def capture():
+    return load_capture(BAG)
+
+
+@pytest.fixture(scope="module")
+def run(capture):
+    t0 = time.perf_counter()
+    r = estimate_capture(capture.frames, PipelineConfig(), max_steps=6, steps_per_view=3)
+    r.wall = time.perf_counter() - t0
+    return r
+
+
+def test_all_views_registered_and_accurate(capture, run):
+    assert [e.registered for e in run.estimates] == [True] * 3, [e.reason for e in run.estimates]
+    ev = evaluate_poses([(e.stamp, e.T_probe_camera) for e in run.estimates], capture.ground_truth)
+    assert ev is not None and ev.n_evaluated == 3
+    assert ev.by_alignment["pair_anchored"].mean_rot_deg < ROT_BOUND_DEG
+    assert ev.by_alignment["umeyama"].mean_rot_deg < ROT_BOUND_DEG
+    assert run.stage_times["first_poses"] > 0 and run.stage_times["final_poses"] >= run.stage_times["first_poses"]
+    for e in run.estimates:
+        assert e.T_probe_camera.shape == (4, 4) and np.isfinite(e.T_probe_camera).all()
+
+
+def test_probe_in_front_of_every_camera(run):
+    for e in run.estimates:
+        centre_in_cam = np.linalg.inv(e.T_probe_camera)[:3, 3]
+        assert centre_in_cam[2] > 0
+
+
+def test_no_ground_truth_leak_and_deterministic(capture, run):
+    """The estimator only sees frames: a copy of them without the bag's ground truth gives identical first poses."""
+    frames = [Frame(f.stamp, f.rgb.copy(), f.mask.copy(), copy.deepcopy(f.camera), f.frame_id) for f in capture.frames]
+    again = estimate_capture(frames, PipelineConfig(), max_steps=0, steps_per_view=3)
+    for a, b in zip(run.first_estimates, again.estimates):
+        assert a.registered == b.registered
+        assert np.array_equal(a.T_probe_camera, b.T_probe_camera)
+
+
+def test_empty_mask_view_reported_unregistered(capture, run):
+    pipe = run.pipeline
+    f = capture.frames[1]
+    empty = Frame(f.stamp, f.rgb, np.zeros_like(f.mask), f.camera, f.frame_id)
+    est = pipe.add_view(empty)
+    assert not est.registered and "probe not visible" in est.reason and est.T_probe_camera is None
+    # the others are unaffected
+    assert all(e.registered for e in pipe.estimates()[:3])
+    verts, faces = pipe.probe_mesh(32)
+    assert len(verts) > 0 and len(faces) > 0
+    rgb, depth = pipe.render(pipe.estimates()[0].T_probe_camera, f.camera)
+    assert rgb.shape == (f.camera.height, f.camera.width, 3) and depth.dtype == np.float32
+    # the rendered probe covers most of view 0's mask
+    m0 = capture.frames[0].mask
+    assert (depth > 0)[m0].mean() > 0.8
+
+
+def test_first_view_with_empty_mask_then_good_views():
+    cap = load_capture(BAG)
+    f0 = cap.frames[0]
+    pipe = PoseProbePipeline(PipelineConfig(matcher=PipelineConfig().matcher))
+    bad = pipe.add_view(Frame(f0.stamp, f0.rgb, np.zeros_like(f0.mask), f0.camera))
+    assert not bad.registered and bad.reason
+    good = pipe.add_view(cap.frames[1])
+    assert good.registered and "mask alignment" in good.reason
+
+
+def test_config_validation():
+    with pytest.raises(ConfigError):
+        PipelineConfig(init_mode="colmap")
+    with pytest.raises(ConfigError):
+        PipelineConfig(probe_size=(0.1, -1.0, 0.2))
+    assert np.allclose(PipelineConfig(probe_size=0.2).initial_half_extents(), [0.1, 0.1, 0.1])
