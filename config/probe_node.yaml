@@ -19,7 +19,7 @@ probe_node:
     min_mask_fraction: 0.005  # probe area / image area for 'probe visible'
     min_sharpness: 5.0  # floor on the variance of the Laplacian (blur)
     relative_sharpness: 0.5  # blurred below this fraction of recent frames' median
-    min_baseline_deg: 12.0  # median triangulation angle to the last keyframe
+    min_baseline_deg: 15.0  # median triangulation angle to the last keyframe
     min_matches: 30  # fewer matches to the last keyframe = overlap lost
     pair_buffer_size: 8  # stamps held waiting for their image or mask
     pair_buffer_mb: 160.0  # MiB of raw images held waiting

@@ -35,7 +35,7 @@ class KeyframeSelectionConfig:
     """A frame sharper than this fraction of the recent frames' median is not blurred."""
     sharpness_window: int = 15
     """Recent frames whose median sharpness is the reference."""
-    min_baseline_deg: float = 12.0
+    min_baseline_deg: float = 15.0
     """Median triangulation angle (rotation removed) to the last keyframe for a new keyframe."""
     min_matches: int = 30
     """Fewer verified matches than this to the last keyframe = overlap lost: accepted as a keyframe."""

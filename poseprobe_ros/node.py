@@ -9,7 +9,6 @@ requests over. Parameters are declared with defaults and validated on set.
 from __future__ import annotations
 
 import sys
-import threading
 from dataclasses import dataclass
 from typing import Any
 
@@ -21,7 +20,9 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos_overriding_options import QoSOverridingOptions
+from rclpy._rclpy_pybind11 import RCLError
 from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker
@@ -133,7 +134,7 @@ class ProbeNode(Node):
         self._input_group = MutuallyExclusiveCallbackGroup()
         self._worker_group = MutuallyExclusiveCallbackGroup()
         self._timer_group = MutuallyExclusiveCallbackGroup()
-        self._publishers = {
+        self._output_pubs = {
             key: self.create_publisher(_MSG_CLASSES[t.msgtype], t.name, to_rclpy(t.qos))
             for key, t in OUTPUT_TOPICS.items()
         }
@@ -170,6 +171,8 @@ class ProbeNode(Node):
         self.create_subscription(
             CameraInfo, topics.NODE_CAMERA_INFO, self._on_camera_info, to_rclpy(LATCHED),
             callback_group=self._input_group,
+            # A per-frame (volatile) publisher is incompatible with this one by design: the other one takes it.
+            event_callbacks=SubscriptionEventCallbacks(incompatible_qos=lambda event: None),
         )
         self.create_subscription(
             PoseStamped, topics.RENDER_POSE, self._on_render_pose, 10, callback_group=self._worker_group
@@ -195,14 +198,29 @@ class ProbeNode(Node):
         return Stamp(int(sec), int(nanosec))
 
     def _log(self, level: str, text: str) -> None:
+        if not self.context.ok():  # after shutdown /rosout is gone: plain stderr
+            print(f"[{level.upper()}] [{NODE_NAME}]: {text}", file=sys.stderr, flush=True)
+            return
+        # rclpy refuses one call site logging at several severities: one call per level.
         logger = self.get_logger()
-        {"info": logger.info, "warn": logger.warning, "error": logger.error}.get(level, logger.info)(text)
+        if level == "error":
+            logger.error(text)
+        elif level == "warn":
+            logger.warning(text)
+        else:
+            logger.info(text)
 
     def _emit(self, key: str, plain: dict) -> None:
         msgtype = OUTPUT_TOPICS[key].msgtype
         if key == "diagnostics":  # DiagnosticStatus.level is an octet: rclpy wants bytes
             plain = {**plain, "status": [{**s, "level": bytes([s["level"]])} for s in plain["status"]]}
-        self._publishers[key].publish(fill_message(_MSG_CLASSES[msgtype], plain))
+        if not self.context.ok():
+            return  # shutting down: the worker's last outputs have nowhere to go
+        try:
+            self._output_pubs[key].publish(fill_message(_MSG_CLASSES[msgtype], plain))
+        except RCLError:
+            if self.context.ok():
+                raise
 
     # ---- callbacks: input group --------------------------------------------------------------
     def _on_image(self, msg: Image) -> None:

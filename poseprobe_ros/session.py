@@ -723,7 +723,14 @@ class ProbeSession:
             self._refine_paused = False
             if self._state == SessionState.ERROR:
                 self._last_error = ""
+        if estimate.registered and hasattr(self._pipeline, "retry_unregistered") and any(
+            k.estimate is not None and not k.estimate.registered for k in self._keyframes
+        ):
+            self._pipeline.retry_unregistered()  # an earlier view may register against the new one
         if not estimate.registered:
+            with self._lock:
+                self._counters["registration_failed"] += 1
+                self._last_rejection = f"{frame.stamp}: not registered: {estimate.reason}"
             self._log("warn", f"keyframe {frame.stamp} kept but not registered yet: {estimate.reason}")
         self._log("info", f"keyframe {record.index} @ {frame.stamp}: {estimate.reason or 'registered'}")
         self._sync_estimates(self._pipeline.estimates(), refined=False)
@@ -769,14 +776,12 @@ class ProbeSession:
         ]
         self._outputs.publish_keyframe_poses(poses)
 
-    def _on_progress(self, estimates: list, info: dict) -> None:
+    def _on_progress(self, estimates: list, info: dict, iteration: int) -> None:
         with self._lock:
-            step = info.get("iteration", info.get("step"))
-            if isinstance(step, (int, np.integer)):
-                self._iteration = int(step)
-            losses = info.get("losses")
-            if isinstance(losses, dict):
-                self._losses = {str(k): float(v) for k, v in losses.items()}
+            self._iteration = iteration
+            losses = {str(k): float(v) for k, v in info.items() if isinstance(v, (int, float, np.floating, np.integer))}
+            if losses:
+                self._losses = losses
         if time.monotonic() - self._last_pose_pub >= self.config.pose_period_s:
             self._last_pose_pub = time.monotonic()
             self._sync_estimates(estimates, refined=True)
@@ -788,19 +793,19 @@ class ProbeSession:
         if cfg.max_refine_steps >= 0:
             steps = min(steps, cfg.max_refine_steps - self._steps_since_keyframe)
         self._set_state(SessionState.REFINING)
-        before = self._iteration
-        counted = {"n": 0}
+        base = self._iteration
+        done = 0
 
-        def on_progress(estimates, info):
-            counted["n"] += 1
-            self._on_progress(estimates, info)
+        def on_progress(estimates, info):  # the pipeline calls this once per step
+            nonlocal done
+            done += 1
+            self._on_progress(estimates, info or {}, base + done)
 
-        result = self._pipeline.refine(max_steps=steps, should_stop=self._interrupt, on_progress=on_progress)
-        done = self._steps_done(result, before, counted["n"], steps)
+        self._pipeline.refine(max_steps=steps, should_stop=self._interrupt, on_progress=on_progress)
         with self._lock:
             self._steps_since_keyframe += done
             if done == 0 and not self._interrupt():
-                self._refine_paused = True  # converged: nothing left to do until a new keyframe
+                self._refine_paused = True  # nothing left to refine until a new keyframe
         self._sync_estimates(self._pipeline.estimates(), refined=True)
         self._mesh_dirty = True
         now = time.monotonic()
@@ -810,16 +815,6 @@ class ProbeSession:
         if now - self._last_mesh >= cfg.mesh_period_s or last_step:
             self._publish_mesh()
         self._publish_status(force=last_step)
-
-    def _steps_done(self, result: Any, before: int, progress_calls: int, asked: int) -> int:
-        """Steps the last refine() ran: from its return value / info when it says, else what was asked."""
-        if isinstance(result, (int, np.integer)) and not isinstance(result, bool):
-            return int(result)
-        if isinstance(result, dict) and isinstance(result.get("steps"), (int, np.integer)):
-            return int(result["steps"])
-        if self._iteration > before:
-            return self._iteration - before
-        return asked if not self._interrupt() else max(progress_calls, 0)
 
     def _latest_registered(self) -> _Keyframe | None:
         for kf in reversed(self._keyframes):

@@ -20,8 +20,8 @@ FASTDDS_UDP_LOOPBACK = """<?xml version="1.0" encoding="UTF-8" ?>
     <transport_descriptor>
       <transport_id>udp_loopback</transport_id>
       <type>UDPv4</type>
-      <sendBufferSize>8388608</sendBufferSize>
-      <receiveBufferSize>8388608</receiveBufferSize>
+      <sendBufferSize>4194304</sendBufferSize>
+      <receiveBufferSize>4194304</receiveBufferSize>
       <interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>
     </transport_descriptor>
   </transport_descriptors>
@@ -47,6 +47,7 @@ def loopback_env(base: dict[str, str], tmp_path: Path) -> dict[str, str]:
         PYTHONUNBUFFERED="1",
         HF_HUB_OFFLINE="1",
         RCUTILS_LOGGING_BUFFERED_STREAM="0",
+        PYTHONPATH=os.pathsep.join(p for p in (str(REPO), base.get("PYTHONPATH", "")) if p),
     )
     return env
 
@@ -59,11 +60,17 @@ def start(args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen:
     )
 
 
+# The node's relative input names remapped onto the capture contract's topics.
+CONTRACT_REMAPS = ("image:=/camera/image_raw", "probe_mask:=/probe/mask", "camera_info:=/camera/camera_info")
+
+
 def start_node(env: dict[str, str], log: Path, *params: str) -> subprocess.Popen:
-    """probe_node as `ros2 run` would start it, with `-p name:=value` parameters."""
+    """probe_node with the shipped params file, `-p name:=value` overrides and the contract remaps."""
     ros_args = ["--ros-args", "--params-file", str(REPO / "config" / "probe_node.yaml")]
     for p in params:
         ros_args += ["-p", p]
+    for r in CONTRACT_REMAPS:
+        ros_args += ["-r", r]
     return start([PYTHON, "-m", "poseprobe_ros.node", *ros_args], env, log)
 
 
@@ -118,22 +125,3 @@ def spin_until(executor, predicate, timeout: float) -> bool:
 
 def python_cmd(script: Path, *args: str) -> list[str]:
     return [PYTHON, str(script), *args]
-
-
-__all__ = [
-    "REPO",
-    "PYTHON",
-    "FIXTURES",
-    "SHARED_BAGS",
-    "loopback_env",
-    "start",
-    "start_node",
-    "stop",
-    "wait_for",
-    "rss_mb",
-    "tail",
-    "spin_until",
-    "python_cmd",
-    "sys",
-    "os",
-]

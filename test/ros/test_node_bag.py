@@ -1,0 +1,178 @@
+"""probe_node over DDS (loopback UDPv4): a bag publisher process -> the node process -> this test's subscriber.
+
+Checks content, not only arrival: stamps and frame_id of every pose, accuracy against the
+bag's ground truth after Sim(3) alignment, render sizes and encodings, and a clean SIGTERM.
+"""
+from __future__ import annotations
+
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+import rosutil  # noqa: E402
+from poseprobe_ros.bagio import read_capture_bag  # noqa: E402
+from poseprobe_ros.core.evaluation import evaluate_poses  # noqa: E402
+from poseprobe_ros.core.types import Stamp  # noqa: E402
+
+BAG = rosutil.SHARED_BAGS / "synth_box_3view.mcap"
+FIRST_POSE_BOUND_S = 60.0  # from a keyframe's mask on the wire to its first pose (2-core CPU box, loaded)
+ROT_TOL_DEG = 5.0
+REFINE_STEPS = 4
+
+
+class Listener:
+    """The test's subscriber: records every output of the node with its arrival (steady clock)."""
+
+    def __init__(self, node):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseArray, PoseStamped
+        from sensor_msgs.msg import CameraInfo, Image
+        from visualization_msgs.msg import Marker
+
+        from msg_conventions.qos import LATCHED, RELIABLE, RESULTS, to_rclpy
+
+        self.lock = threading.Lock()
+        self.poses, self.arrays, self.images, self.depths, self.infos, self.markers, self.diags = [], [], [], [], [], [], []
+        sub = node.create_subscription
+        sub(PoseStamped, "/probe_node/camera_pose", lambda m: self._add(self.poses, m), to_rclpy(RESULTS))
+        sub(PoseArray, "/probe_node/keyframe_poses", lambda m: self._add(self.arrays, m), to_rclpy(LATCHED))
+        sub(Image, "/probe_node/rendered/image", lambda m: self._add(self.images, m), to_rclpy(RELIABLE))
+        sub(Image, "/probe_node/rendered/depth", lambda m: self._add(self.depths, m), to_rclpy(RELIABLE))
+        sub(CameraInfo, "/probe_node/rendered/camera_info", lambda m: self._add(self.infos, m), to_rclpy(RELIABLE))
+        sub(Marker, "/probe_node/probe_marker", lambda m: self._add(self.markers, m), to_rclpy(LATCHED))
+        sub(DiagnosticArray, "/diagnostics", lambda m: self._add(self.diags, m), to_rclpy(RELIABLE))
+
+    def _add(self, store, msg):
+        with self.lock:
+            store.append((time.monotonic(), msg))
+
+    def last_values(self) -> dict[str, str]:
+        with self.lock:
+            if not self.diags:
+                return {}
+            status = self.diags[-1][1].status[0]
+        return {kv.key: kv.value for kv in status.values}
+
+
+@pytest.fixture
+def dds(ros_env, tmp_path, monkeypatch):
+    env = rosutil.loopback_env(ros_env, tmp_path)
+    for key in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE", "RMW_IMPLEMENTATION"):
+        monkeypatch.setenv(key, env[key])
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("probe_node_test_listener", context=context)
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    yield env, node, executor
+    executor.shutdown()
+    node.destroy_node()
+    rclpy.try_shutdown(context=context)
+
+
+def _published_times(log_path) -> dict[tuple[str, str], float]:
+    out = {}
+    for line in log_path.read_text().splitlines():
+        if line.startswith("published "):
+            _, topic, stamp, t = line.split()
+            out[(topic, stamp)] = float(t.split("=")[1])
+    return out
+
+
+def test_bag_through_node_poses_renders_accuracy_and_sigterm(dds, tmp_path):
+    env, node, executor = dds
+    listener = Listener(node)
+    out_dir = tmp_path / "results"
+    node_log = tmp_path / "node.log"
+    proc = rosutil.start_node(
+        env, node_log, "keyframe_mode:=views", f"max_refine_steps:={REFINE_STEPS}", "refine_chunk_steps:=2",
+        "render_period_s:=0.0", "render_scale:=0.25", f"output_dir:={out_dir}", "probe_frame:=probe",
+        # Every frame of a views bag is a keyframe: take them reliably (QoS override of the sensor-data default).
+        "qos_overrides./camera/image_raw.subscription.reliability:=reliable",
+        "qos_overrides./probe/mask.subscription.reliability:=reliable",
+    )
+    try:
+        assert rosutil.spin_until(executor, lambda: listener.diags, 60), rosutil.tail(node_log)
+        pub_log = tmp_path / "publisher.log"
+        pub = rosutil.start(
+            rosutil.python_cmd(rosutil.FIXTURES / "bag_publisher.py", str(BAG), "--gap", "0.5", "--linger", "2"),
+            env, pub_log,
+        )
+        truth = read_capture_bag(BAG)
+        stamps = [f.stamp for f in truth.frames]
+
+        def got_all_first():
+            if pub.poll() not in (None, 0) or proc.poll() is not None:
+                return True  # a child died: stop waiting, the asserts below say which
+            if listener.last_values().get("dropped_unpaired", "0") != "0":
+                return True  # an image or mask was lost on the way: fail now
+            with listener.lock:
+                return {Stamp.from_msg(m.header.stamp) for _, m in listener.poses} >= set(stamps)
+
+        assert rosutil.spin_until(executor, got_all_first, 240), rosutil.tail(node_log) + rosutil.tail(pub_log)
+        assert listener.last_values().get("dropped_unpaired", "0") == "0", rosutil.tail(node_log)
+        assert pub.wait(60) == 0, rosutil.tail(pub_log)
+        assert proc.poll() is None, rosutil.tail(node_log)
+
+        def settled():
+            v = listener.last_values()
+            return v.get("state") == "idle" and v.get("iteration") == str(REFINE_STEPS)
+
+        assert rosutil.spin_until(executor, settled, 240), rosutil.tail(node_log)
+        executor.spin_once(timeout_sec=0.5)
+
+        # Poses: right stamps (exact integers), right frame_id, first one within the bound.
+        with listener.lock:
+            poses = list(listener.poses)
+        assert all(m.header.frame_id == "probe" for _, m in poses)
+        assert {Stamp.from_msg(m.header.stamp) for _, m in poses} == set(stamps)
+        sent = _published_times(pub_log)
+        first_arrival = {}
+        for t, m in poses:
+            first_arrival.setdefault(Stamp.from_msg(m.header.stamp), t)
+        for s in stamps:
+            mask_sent = sent[("/probe/mask", s.to_tum())]
+            assert 0 < first_arrival[s] - mask_sent < FIRST_POSE_BOUND_S, (s, first_arrival[s] - mask_sent)
+
+        # Accuracy of the latest pose per keyframe vs ground truth after Sim(3) alignment.
+        from msg_conventions.pose import matrix_from_pose
+
+        latest = {}
+        for _, m in poses:
+            latest[Stamp.from_msg(m.header.stamp)] = matrix_from_pose(m.pose)
+        ev = evaluate_poses([(s, latest[s]) for s in stamps], truth.ground_truth)
+        assert ev is not None and ev.n_evaluated == len(stamps)
+        assert ev.by_alignment["umeyama"].mean_rot_deg < ROT_TOL_DEG, ev.to_dict()
+
+        # Renders: rgb8 + 32FC1 at render_scale x the keyframe size, with a matching camera_info.
+        with listener.lock:
+            images, depths, infos = list(listener.images), list(listener.depths), list(listener.infos)
+            arrays, markers = list(listener.arrays), list(listener.markers)
+        assert images and depths and infos
+        frame = truth.frames[-1]
+        w, h = round(frame.camera.width * 0.25), round(frame.camera.height * 0.25)
+        img, dep, info = images[-1][1], depths[-1][1], infos[-1][1]
+        assert (img.encoding, img.width, img.height) == ("rgb8", w, h)
+        assert (dep.encoding, dep.width, dep.height) == ("32FC1", w, h)
+        assert (info.width, info.height) == (w, h)
+        depth = np.frombuffer(bytes(dep.data), dtype=np.float32)
+        assert np.isfinite(depth).all() and (depth > 0).any()
+        assert len(arrays[-1][1].poses) == len(stamps)
+        assert markers and markers[-1][1].type == 11 and len(markers[-1][1].points) % 3 == 0
+
+        # Diagnostics carry the counters and latencies.
+        values = listener.last_values()
+        assert values["keyframes"] == "3" and values["registered_views"] == "3"
+        assert float(values["keyframe_0_first_pose_latency_s"]) > 0
+    finally:
+        code = rosutil.stop(proc, signal.SIGTERM, timeout=60)
+    log = node_log.read_text()
+    assert code == 0, log[-3000:]
+    assert "worker stopped and joined" in log
