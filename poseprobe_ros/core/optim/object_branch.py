@@ -327,7 +327,8 @@ class ObjectBranch:
     def _pose_tensors(self) -> dict[int, torch.Tensor]:
         return {i: self.poses(i) for i in self.views}
 
-    def _geometric_terms(self, T: dict[int, torch.Tensor]) -> tuple[torch.Tensor | None, torch.Tensor | None, torch.Tensor | None, float]:
+    def _geometric_terms(self, T: dict[int, torch.Tensor], charge_misses: bool = True
+                         ) -> tuple[torch.Tensor | None, torch.Tensor | None, torch.Tensor | None, float]:
         """(projection mean, hinge mean, lifted points, hit fraction) over a draw of the matches."""
         c, s = self.config.losses, self.config.schedule
         if not self._match_t or not (c.use_projection or c.use_ray_distance):
@@ -339,7 +340,7 @@ class ObjectBranch:
         hits = 0.0
         lifted = []
         centre = self.field.centre
-        miss = float(huber(torch.tensor(c.miss_penalty_px), c.huber_delta_px))
+        miss = float(huber(torch.tensor(c.miss_penalty_px), c.huber_delta_px)) if charge_misses else 0.0
         for i, j, uv_i, uv_j, w in self._match_t:
             n = uv_i.shape[0]
             if keep < 1.0:
@@ -407,10 +408,11 @@ class ObjectBranch:
             p.requires_grad_(False)
         c = self.config.losses
 
-        def closure():
+        def closure(charge_misses: bool = False):
+            # the line search needs a continuous objective: misses are charged only when comparing
             for p in params:
                 p.grad = None
-            proj, hinge, _, _ = self._geometric_terms(self._pose_tensors())
+            proj, hinge, _, _ = self._geometric_terms(self._pose_tensors(), charge_misses)
             loss = (proj if proj is not None else 0.0) + c.ray_distance_weight * (hinge if hinge is not None else 0.0)
             if torch.is_tensor(loss) and loss.requires_grad:
                 loss.backward()
@@ -419,12 +421,12 @@ class ObjectBranch:
         before = [p.detach().clone() for p in params]
         try:
             with torch.no_grad():
-                initial = float(closure())
+                initial = float(closure(True))
             for _ in range(max(1, self.config.optim.pose_lbfgs_rounds)):
                 opt = torch.optim.LBFGS(params, lr=1.0, max_iter=n, history_size=20, line_search_fn="strong_wolfe")
                 opt.step(closure)
             with torch.no_grad():
-                final = float(closure())
+                final = float(closure(True))
             if not (final <= initial):  # a line search that left the probe (rays miss): keep the old poses
                 with torch.no_grad():
                     for p, b in zip(params, before):
