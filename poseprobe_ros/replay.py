@@ -45,6 +45,8 @@ class ReplayOptions:
     """Keyframes kept at most."""
     device: str = "cpu"
     """'cpu' or 'cuda'."""
+    render_scale: float = 1.0
+    """renders/ at this fraction of each view's resolution."""
     progress: bool = True
     """tqdm progress bars on the terminal."""
 
@@ -96,6 +98,7 @@ def replay(bag_path: str | os.PathLike, out_dir: str | os.PathLike, options: Rep
         max_refine_steps=options.max_refine_steps,
         block_when_full=options.rate is None,
         selection=KeyframeSelectionConfig(max_keyframes=options.max_keyframes),
+        save_render_scale=options.render_scale,
         render_period_s=30.0,
         mesh_period_s=60.0,
     )
@@ -195,7 +198,8 @@ def _bar(total: int, unit: str, enabled: bool):
         return None
     from tqdm import tqdm
 
-    return tqdm(total=total, unit=f" {unit}", file=sys.stderr, dynamic_ncols=True, leave=False)
+    # disable=None: a bar on a terminal, nothing when stderr is a pipe or a file.
+    return tqdm(total=total, unit=f" {unit}", file=sys.stderr, dynamic_ncols=True, leave=False, disable=None)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -207,6 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-refine-steps", type=int, default=ReplayOptions.max_refine_steps)
     p.add_argument("--max-keyframes", type=int, default=ReplayOptions.max_keyframes)
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--render-scale", type=float, default=1.0, help="renders/ resolution / view resolution")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
@@ -220,6 +225,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         max_refine_steps=args.max_refine_steps,
         max_keyframes=args.max_keyframes,
         device=args.device,
+        render_scale=args.render_scale,
         progress=not args.no_progress,
     )
     try:

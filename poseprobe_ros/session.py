@@ -78,7 +78,9 @@ class SessionConfig:
     render_period_s: float = 5.0
     """Least time between renders at the latest keyframe during refinement."""
     render_scale: float = 0.5
-    """Renders are made at this fraction of the keyframe's resolution (CPU cost grows with pixels)."""
+    """Live renders are made at this fraction of the keyframe's resolution (CPU cost grows with pixels)."""
+    save_render_scale: float = 1.0
+    """Renders written by save (results renders/) at this fraction of each view's resolution."""
     pose_period_s: float = 0.5
     """Least time between pose re-publications from inside a refinement chunk."""
     mesh_period_s: float = 10.0
@@ -108,8 +110,9 @@ class SessionConfig:
             raise ConfigError(f"refine_chunk_steps: {self.refine_chunk_steps}, expected >= 1")
         if self.queue_size < 1:
             raise ConfigError(f"queue_size: {self.queue_size}, expected >= 1")
-        if not 0.05 <= self.render_scale <= 1.0:
-            raise ConfigError(f"render_scale: {self.render_scale}, expected 0.05..1")
+        for name in ("render_scale", "save_render_scale"):
+            if not 0.05 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"{name}: {getattr(self, name)}, expected 0.05..1")
         for name in ("selection_period_s", "render_period_s", "pose_period_s", "mesh_period_s"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name}: {getattr(self, name)}, expected >= 0")
@@ -853,24 +856,70 @@ class ProbeSession:
         """The keyframes' input frames, in order (worker-owned; read after the worker settled)."""
         return [k.frame for k in self._keyframes]
 
-    def _save(self, directory: Path, evaluation: Callable | None) -> Path:
+    def _save(self, directory: Path, ground_truth: Any) -> Path:
+        """results.py's poses_tum.txt / metrics.json / probe_mesh.ply, then renders/ (swapped in whole)."""
         from poseprobe_ros import results as results_io
 
         if self._pipeline is None:
             raise PoseProbeError(f"save to {directory}: no pipeline (last error: {self._last_error})")
         self._set_state(SessionState.SAVING)
         try:
-            path = results_io.write_session_results(
-                directory,
-                pipeline=self._pipeline,
-                frames=self.keyframe_frames(),
-                evaluation=evaluation,
-                latency={
-                    "first_pose_s": [k.first_pose_s for k in self._keyframes],
-                    "refined_pose_s": [k.refined_s for k in self._keyframes],
+            directory.mkdir(parents=True, exist_ok=True)
+            status = self.status()
+            extra = {
+                "latency_s": {
+                    "first_pose": {k.frame.stamp.to_tum(): k.first_pose_s for k in self._keyframes},
+                    "refined_pose": {k.frame.stamp.to_tum(): k.refined_s for k in self._keyframes},
                 },
-            )
+                "session": {
+                    "keyframe_mode": self.config.keyframe_mode,
+                    "refine_steps": status.iteration,
+                    "counters": status.counters,
+                },
+            }
+            results_io.write_results(directory, self._pipeline, ground_truth=ground_truth, extra=extra)
+            self._write_renders(directory, ground_truth)
         finally:
             self._set_state(SessionState.IDLE if self._keyframes else SessionState.WAITING)
-        self._log("info", f"results written to {path}")
-        return path
+        self._log("info", f"results written to {directory}")
+        return directory
+
+    def _write_renders(self, directory: Path, ground_truth: Any) -> None:
+        """renders/: colour + depth PNGs of every registered keyframe and (with ground truth) every held-out view."""
+        import shutil
+        import tempfile
+
+        from poseprobe_ros.core.scene.renders import write_view
+
+        scale = self.config.save_render_scale
+        tmp = Path(tempfile.mkdtemp(prefix=".renders.", dir=directory))
+        try:
+            posed = [(k, k.estimate) for k in self._keyframes if k.estimate is not None and k.estimate.registered]
+            for kf, est in posed:
+                cam = scaled_camera(kf.frame.camera, scale)
+                rgb, depth = self._pipeline.render(np.asarray(est.T_probe_camera, dtype=np.float64), cam)
+                reference = kf.frame.rgb if scale == 1.0 else None
+                write_view(tmp, f"keyframe_{kf.index:02d}_{kf.frame.stamp.to_tum()}", rgb, depth, reference)
+            eval_views = list(getattr(ground_truth, "eval_views", None) or [])
+            gt_train = getattr(ground_truth, "T_world_camera", {}) or {}
+            pairs = [(est.T_probe_camera, gt_train[kf.frame.stamp]) for kf, est in posed if kf.frame.stamp in gt_train]
+            if eval_views and len(pairs) >= 2:
+                from poseprobe_ros.core.geometry.alignment import umeyama
+                from poseprobe_ros.core.novel_view_eval import Sim3
+
+                # Evaluation only: held-out ground-truth poses mapped into the probe frame by the training Sim(3).
+                fit = umeyama(np.stack([a[:3, 3] for a, _ in pairs]), np.stack([b[:3, 3] for _, b in pairs]))
+                sim3 = Sim3(float(fit.s), np.asarray(fit.R, dtype=np.float64), np.asarray(fit.t, dtype=np.float64))
+                for i, view in enumerate(eval_views):
+                    cam = scaled_camera(view.camera, scale)
+                    rgb, depth = self._pipeline.render(sim3.probe_from_world(view.T_world_camera), cam)
+                    write_view(tmp, f"eval_{i:02d}_{view.stamp.to_tum()}", rgb, depth, view.rgb if scale == 1.0 else None)
+            final = directory / "renders"
+            old = directory / f".renders.old.{time.monotonic_ns()}"
+            if final.exists():
+                final.rename(old)
+            tmp.chmod(0o755)  # mkdtemp makes it private
+            tmp.rename(final)
+            shutil.rmtree(old, ignore_errors=True)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)

@@ -1,0 +1,115 @@
+"""replay_bag end to end on a shared bag (real pipeline, small budget), and one-line failures on bad bags."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from poseprobe_ros.bagio import BagWriter, iter_decoded_messages, read_capture_bag
+from poseprobe_ros.core.types import Stamp
+
+REPO = Path(__file__).resolve().parents[1]
+BAG = Path("/work/shared/bags/synth_box_3view.mcap")
+if not BAG.exists():
+    BAG = REPO / "bags" / "synth_can_3view.mcap"
+
+
+def run_replay(*args: str, timeout: float = 400) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(REPO), HF_HUB_OFFLINE="1")
+    return subprocess.run(
+        [sys.executable, "-m", "poseprobe_ros.replay", *args], cwd=REPO, env=env, capture_output=True, text=True,
+        timeout=timeout,
+    )
+
+
+@pytest.fixture(scope="module")
+def replayed(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("replay") / "out"
+    done = run_replay(str(BAG), "--out", str(out), "--max-refine-steps", "2", "--render-scale", "0.25", "--no-progress")
+    assert done.returncode == 0, done.stderr[-3000:]
+    return out
+
+
+def test_results_folder_complete_with_exact_stamps(replayed):
+    truth = read_capture_bag(BAG)
+    stamps = [f.stamp.to_tum() for f in truth.frames]
+    lines = (replayed / "poses_tum.txt").read_text().splitlines()
+    assert [line.split()[0] for line in lines] == stamps  # written from the integers, in keyframe order
+    assert all(len(line.split()) == 8 for line in lines)
+    metrics = json.loads((replayed / "metrics.json").read_text())
+    assert metrics["n_registered"] == len(stamps)
+    assert metrics["pose_errors"]["n_evaluated"] == len(stamps)  # ground truth reached the evaluation
+    assert metrics["session"]["refine_steps"] == 2
+    assert set(metrics["latency_s"]["first_pose"]) == set(stamps)
+    assert (replayed / "probe_mesh.ply").read_bytes().startswith(b"ply")
+    renders = sorted(p.name for p in (replayed / "renders").iterdir())
+    for i, s in enumerate(stamps):
+        assert f"keyframe_{i:02d}_{s}_rgb.png" in renders and f"keyframe_{i:02d}_{s}_depth.png" in renders
+    assert sum(name.startswith("eval_") and name.endswith("_rgb.png") for name in renders) == len(
+        truth.ground_truth.eval_views
+    )
+
+
+def test_output_mcap_readable_by_rosbags_and_mcap_ros2(replayed):
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    bag = replayed / "output.mcap"
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        topics = {c.topic: c.msgtype for c in reader.connections}
+        poses = [
+            reader.deserialize(raw, c.msgtype)
+            for c, _, raw in reader.messages()
+            if c.topic == "/probe_node/camera_pose"
+        ]
+    assert topics["/probe_node/camera_pose"] == "geometry_msgs/msg/PoseStamped"
+    for name in ("/probe_node/keyframe_poses", "/probe_node/rendered/image", "/probe_node/rendered/depth",
+                 "/probe_node/rendered/camera_info", "/probe_node/probe_marker", "/diagnostics"):
+        assert name in topics, name
+    truth = {f.stamp for f in read_capture_bag(BAG).frames}
+    assert {Stamp(p.header.stamp.sec, p.header.stamp.nanosec) for p in poses} == truth
+    assert all(p.header.frame_id == "probe" for p in poses)
+
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(bag, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        images = [m for _, c, _, m in reader.iter_decoded_messages(topics=["/probe_node/rendered/image"])]
+    assert images and images[-1].encoding == "rgb8" and len(images[-1].data) == images[-1].height * images[-1].step
+
+
+def test_missing_bag_one_line_nonzero(tmp_path):
+    done = run_replay(str(tmp_path / "nope.mcap"), "--out", str(tmp_path / "o"), "--no-progress")
+    assert done.returncode != 0
+    assert len(done.stderr.strip().splitlines()) == 1 and "nope.mcap" in done.stderr
+
+
+def test_garbage_bag_one_line_nonzero(tmp_path):
+    bad = tmp_path / "garbage.mcap"
+    bad.write_bytes(b"this is not an mcap file" * 10)
+    done = run_replay(str(bad), "--out", str(tmp_path / "o"), "--no-progress")
+    assert done.returncode != 0
+    assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+
+
+def test_wrong_encoding_names_topic_stamp_and_expectation(tmp_path):
+    bad = tmp_path / "yuv.mcap"
+    with BagWriter(bad) as writer:
+        for m in iter_decoded_messages(BAG, topics={"/camera/image_raw", "/probe/mask", "/camera/camera_info"}):
+            from msg_conventions.fields import to_plain
+
+            plain = to_plain(m.message)
+            if m.topic == "/camera/image_raw":
+                plain["encoding"] = "yuv422"
+            writer.write(m.topic, m.msgtype, plain, m.log_time_ns)
+    done = run_replay(str(bad), "--out", str(tmp_path / "o"), "--no-progress")
+    assert done.returncode == 2, done.stderr
+    line = done.stderr.strip()
+    assert len(line.splitlines()) == 1
+    first = read_capture_bag(BAG).frames[0].stamp.to_tum()
+    assert "/camera/image_raw" in line and first in line and "yuv422" in line and "expected" in line
