@@ -1,0 +1,86 @@
+"""Bad input over the wire: each kind is reported on /diagnostics, the keyframe survives, memory stays bounded, SIGINT exits 0."""
+from __future__ import annotations
+
+import signal
+import threading
+import time
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+import rosutil  # noqa: E402
+
+RSS_GROWTH_BOUND_MB = 1500.0  # pairing buffer (160 MiB) + queue (2 frames) + DDS/executor copies of 25 MB images
+
+
+@pytest.fixture
+def dds(ros_env, tmp_path, monkeypatch):
+    env = rosutil.loopback_env(ros_env, tmp_path)
+    for key in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE", "RMW_IMPLEMENTATION"):
+        monkeypatch.setenv(key, env[key])
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("bad_input_test_listener", context=context)
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    yield env, node, executor
+    executor.shutdown()
+    node.destroy_node()
+    rclpy.try_shutdown(context=context)
+
+
+def test_bad_input_reported_node_survives_bounded_memory_sigint(dds, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from msg_conventions.qos import RELIABLE, to_rclpy
+
+    env, node, executor = dds
+    latest: dict[str, str] = {}
+    lock = threading.Lock()
+
+    def on_diag(msg):
+        with lock:
+            latest.update({kv.key: kv.value for kv in msg.status[0].values})
+            latest["_message"] = msg.status[0].message
+
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, to_rclpy(RELIABLE))
+    node_log = tmp_path / "node.log"
+    proc = rosutil.start_node(env, node_log, "keyframe_mode:=stream", "max_refine_steps:=0", "diagnostics_period_s:=0.5")
+    try:
+        assert rosutil.spin_until(executor, lambda: "state" in latest, 60), rosutil.tail(node_log)
+        pub_log = tmp_path / "publisher.log"
+        pub = rosutil.start(
+            rosutil.python_cmd(rosutil.FIXTURES / "bad_input_publisher.py", str(rosutil.SHARED_BAGS / "synth_box_3view.mcap")),
+            env, pub_log,
+        )
+        # The good frame becomes a keyframe first.
+        assert rosutil.spin_until(executor, lambda: latest.get("keyframes") == "1", 90), rosutil.tail(node_log)
+        baseline_rss, _ = rosutil.rss_mb(proc.pid)
+        peak = baseline_rss
+        while pub.poll() is None:
+            executor.spin_once(timeout_sec=0.05)
+            peak = max(peak, rosutil.rss_mb(proc.pid)[0])
+        assert pub.returncode == 0, rosutil.tail(pub_log)
+        rosutil.spin_until(executor, lambda: False, 1.5)  # last diagnostics
+        assert proc.poll() is None, rosutil.tail(node_log)
+        _, hwm = rosutil.rss_mb(proc.pid)
+        with lock:
+            values = dict(latest)
+        for kind in ("missing_camera_info", "wrong_encoding", "size_mismatch", "mask_without_image", "bad_camera_info"):
+            assert int(values[f"bad_input_{kind}"]) >= 1, (kind, values)
+        # The 4K frames arrived and were judged or dropped by the bounded buffers, never kept.
+        handled = int(values["frames_paired"]) + int(values["dropped_unpaired"]) + int(values["bad_input_probe_not_visible"])
+        assert handled >= 3, (values, rosutil.tail(pub_log))
+        assert values["keyframes"] == "1" and values["state"] != "error", values
+        assert peak - baseline_rss < RSS_GROWTH_BOUND_MB and hwm - baseline_rss < RSS_GROWTH_BOUND_MB, (baseline_rss, peak, hwm)
+        print(f"RSS baseline {baseline_rss:.0f} MiB, peak during flood {peak:.0f} MiB, VmHWM {hwm:.0f} MiB; "
+              f"{rosutil.tail(pub_log, 3)}")
+    finally:
+        code = rosutil.stop(proc, signal.SIGINT, timeout=60)
+    log = node_log.read_text()
+    assert code == 0, log[-3000:]
+    assert "worker stopped and joined" in log
+    assert "wrong_encoding" not in log or "yuv422" in log  # the log line names the encoding
