@@ -95,9 +95,12 @@ def baseline_deg(K_a: np.ndarray, uv_a: np.ndarray, K_b: np.ndarray, uv_b: np.nd
     xa = cv2.undistortPoints(uv_a.reshape(-1, 1, 2).astype(np.float64), K_a, None).reshape(-1, 2)  # [N,2]
     xb = cv2.undistortPoints(uv_b.reshape(-1, 1, 2).astype(np.float64), K_b, None).reshape(-1, 2)  # [N,2]
     focal = 0.5 * (K_a[0, 0] + K_a[1, 1])
+    raw = _median_angle_deg(np.c_[xa, np.ones(len(xa))], np.c_[xb, np.ones(len(xb))])
+    if raw * np.pi / 180.0 * focal < 1.0:
+        return raw, len(xa)  # (almost) no image motion: the essential matrix is undefined, baseline ~0
     E, inl = cv2.findEssentialMat(xa, xb, np.eye(3), method=cv2.RANSAC, prob=0.999, threshold=1.0 / focal)
     if E is None or E.shape != (3, 3):
-        return 0.0, 0
+        return raw, 0
     _, R_b_a, _, inl = cv2.recoverPose(E, xa, xb, np.eye(3), mask=inl)
     keep = inl.ravel() > 0
     if keep.sum() < 8:
@@ -105,8 +108,13 @@ def baseline_deg(K_a: np.ndarray, uv_a: np.ndarray, K_b: np.ndarray, uv_b: np.nd
     rays_a = np.c_[xa[keep], np.ones(keep.sum())]  # [M,3]
     rays_b = np.c_[xb[keep], np.ones(keep.sum())]  # [M,3]
     rays_a = (R_b_a @ rays_a.T).T  # rotate a's rays into b: what remains is parallax from translation
+    return _median_angle_deg(rays_a, rays_b), int(keep.sum())
+
+
+def _median_angle_deg(rays_a: np.ndarray, rays_b: np.ndarray) -> float:
+    """Median angle (degrees) between corresponding rays [N,3]."""
     cos = np.sum(rays_a * rays_b, axis=1) / (np.linalg.norm(rays_a, axis=1) * np.linalg.norm(rays_b, axis=1))
-    return float(np.degrees(np.median(np.arccos(np.clip(cos, -1.0, 1.0))))), int(keep.sum())
+    return float(np.degrees(np.median(np.arccos(np.clip(cos, -1.0, 1.0)))))
 
 
 class KeyframeSelector:
@@ -168,4 +176,5 @@ class KeyframeSelector:
             return 0.0, len(good)
         ia = np.array([m.queryIdx for m in good])
         ib = np.array([m.trainIdx for m in good])
-        return baseline_deg(K_a, uv_a[ia], K_b, uv_b[ib])
+        angle, _ = baseline_deg(K_a, uv_a[ia], K_b, uv_b[ib])
+        return angle, len(good)  # overlap = ratio-test matches (the essential inliers can be few when degenerate)

@@ -144,6 +144,8 @@ class StampPairer:
         self._infos: "OrderedDict[Stamp, CameraIntrinsics]" = OrderedDict()
         self._latest_info: CameraIntrinsics | None = None
         self._per_frame_infos = False
+        # Stamps whose image or mask was refused: the other half is dropped quietly (one problem per frame).
+        self._refused: "OrderedDict[Stamp, None]" = OrderedDict()
         self.dropped_unpaired = 0
 
     # ---- inputs -------------------------------------------------------------------------------
@@ -214,8 +216,11 @@ class StampPairer:
         except (MessageConversionError, TypeError, ValueError) as exc:
             out.problems.append(InputProblem(ProblemKind.BAD_MESSAGE, topic, None, str(exc)))
             return out
+        if stamp in self._refused:
+            return out  # the other half of a frame already refused and reported
         allowed = MASK_ENCODINGS if is_mask else COLOUR_ENCODINGS
         if encoding not in allowed:
+            self._refuse(stamp)
             out.problems.append(
                 InputProblem(
                     ProblemKind.WRONG_ENCODING,
@@ -240,7 +245,7 @@ class StampPairer:
             part.complete_ns = now_ns
             if _size(part.image) != _size(part.mask):
                 (iw, ih), (mw, mh) = _size(part.image), _size(part.mask)
-                del self._partials[stamp]
+                self._refuse(stamp)
                 out.problems.append(
                     InputProblem(
                         ProblemKind.SIZE_MISMATCH,
@@ -254,6 +259,12 @@ class StampPairer:
         out.extend(self._enforce_bounds(keep=stamp))
         out.extend(self._expire(now_ns))
         return out
+
+    def _refuse(self, stamp: Stamp) -> None:
+        self._partials.pop(stamp, None)
+        self._refused[stamp] = None
+        while len(self._refused) > 64:
+            self._refused.popitem(last=False)
 
     def _camera_for(self, stamp: Stamp, part: _Partial, now_ns: int, final: bool) -> tuple[CameraIntrinsics | None, bool]:
         if stamp in self._infos:
@@ -289,7 +300,7 @@ class StampPairer:
                 continue
             iw, ih = _size(part.image)
             if (camera.width, camera.height) != (iw, ih):
-                del self._partials[stamp]
+                self._refuse(stamp)
                 out.problems.append(
                     InputProblem(
                         ProblemKind.SIZE_MISMATCH,
