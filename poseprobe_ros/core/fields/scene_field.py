@@ -85,3 +85,79 @@ class SceneField(nn.Module):
         d_enc = self.dir_encoding(dirs)  # [N, 3(1+2L)]
         rgb = torch.sigmoid(self.color_head(torch.cat([self.feature_head(h), d_enc], dim=-1)))  # [N,3]
         return sigma, rgb
+
+
+@dataclass
+class SceneGridFieldConfig:
+    """DVGO-style hybrid field (Preliminaries, eq:queries_color): density and feature voxel grids + shallow colour MLP."""
+
+    resolution: int = 128
+    """Voxels per side of both grids, spanning the contracted ball [-2, 2]^3."""
+    feature_dim: int = 12
+    """Feature-grid channels (paper: 12)."""
+    n_freq_pos: int = 6
+    """c2f positional-encoding bands of the point fed to the colour MLP."""
+    n_freq_dir: int = 4
+    """Positional-encoding bands of the view direction."""
+    c2f_start: float = 0.4
+    """Training fraction where the c2f window starts opening (paper, scene NeRF: 0.4)."""
+    c2f_end: float = 0.7
+    """Training fraction where every band is open (paper, scene NeRF: 0.7)."""
+    color_width: int = 128
+    """Units of the two hidden layers of the colour MLP (paper's shallow MLP: 128)."""
+    density_bias: float = -2.0
+    """Pre-activation density offset: initial alpha ~1 % per sample (DVGO's small alpha_init)."""
+    grid_lr: float = 0.1
+    """Adam learning rate of the voxel grids (paper: 0.1)."""
+
+
+class SceneGridField(nn.Module):
+    """sigma = softplus(interp(p, V_density) + b), c = MLP(interp(p, V_feat), gamma_c2f(p), gamma(d))."""
+
+    def __init__(self, config: SceneGridFieldConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or SceneGridFieldConfig()
+        c = self.config
+        n = c.resolution
+        self.density_grid = nn.Parameter(torch.zeros(1, 1, n, n, n))
+        self.feature_grid = nn.Parameter(torch.zeros(1, c.feature_dim, n, n, n))
+        nn.init.uniform_(self.feature_grid, -1e-2, 1e-2)
+        self.pos_encoding = PositionalEncoding(3, c.n_freq_pos)
+        self.dir_encoding = PositionalEncoding(3, c.n_freq_dir)
+        self.color_mlp = nn.Sequential(
+            nn.Linear(c.feature_dim + self.pos_encoding.out_dim + self.dir_encoding.out_dim, c.color_width),
+            nn.ReLU(inplace=True), nn.Linear(c.color_width, c.color_width), nn.ReLU(inplace=True),
+            nn.Linear(c.color_width, 3))
+        self.set_progress(0.0)
+
+    def set_progress(self, progress: float) -> None:
+        """Fraction of training done, in [0, 1]; opens the c2f window of the point encoding."""
+        self.pos_encoding.set_window(c2f_window(progress, self.config.c2f_start, self.config.c2f_end))
+
+    def c2f(self) -> torch.Tensor:
+        """Current band weights [n_freq_pos] of the point encoding."""
+        return self.pos_encoding.band_weights()
+
+    def parameter_groups(self, mlp_lr: float) -> list[dict]:
+        """Grids at the paper's grid lr, the colour MLP at `mlp_lr`."""
+        return [{"name": "scene_grid", "params": [self.density_grid, self.feature_grid], "lr": self.config.grid_lr},
+                {"name": "scene_field", "params": list(self.color_mlp.parameters()), "lr": mlp_lr}]
+
+    def _interp(self, grid: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+        # grid_sample wants (x, y, z) -> (W, H, D) order in [-1, 1]: contracted points / 2.
+        g = (points / 2.0)[None, None, None]  # [1,1,1,N,3]
+        return torch.nn.functional.grid_sample(grid, g, mode="bilinear", align_corners=True)[0, :, 0, 0].T  # [N,C]
+
+    def density(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """sigma [N] and the interpolated feature [N, feature_dim] at contracted points [N,3]."""
+        sigma = nn.functional.softplus(self._interp(self.density_grid, points)[:, 0] + self.config.density_bias)
+        return sigma, points
+
+    def forward(self, points: torch.Tensor, dirs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """sigma [N] and rgb [N,3] in [0,1] for contracted points [N,3] and unit directions [N,3]."""
+        if points.shape[-1] != 3 or dirs.shape != points.shape:
+            raise ValueError(f"points/dirs must both be [N,3], got {tuple(points.shape)} / {tuple(dirs.shape)}")
+        sigma, _ = self.density(points)
+        feat = self._interp(self.feature_grid, points)  # [N,F]
+        x = torch.cat([feat, self.pos_encoding(points / 2.0), self.dir_encoding(dirs)], dim=-1)
+        return sigma, torch.sigmoid(self.color_mlp(x))

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from ..errors import PoseProbeError
-from ..fields.scene_field import SceneField, SceneFieldConfig
+from ..fields.scene_field import SceneField, SceneFieldConfig, SceneGridField, SceneGridFieldConfig
 from ..geometry.camera import camera_rays, project, undistort_image, undistort_uv
 from ..losses.distortion import distortion_loss
 from ..losses.feature import feature_metric_loss
@@ -77,8 +77,12 @@ class SceneLossConfig:
 class SceneBranchConfig:
     """Everything the scene branch needs; paper values as defaults where the paper gives one."""
 
+    representation: str = "mlp"
+    """"mlp" (BARF-style c2f MLP, SceneField) or "grid" (DVGO-style voxel grids + colour MLP, SceneGridField)."""
     field: SceneFieldConfig = dc_field(default_factory=SceneFieldConfig)
-    """Scene MLP and c2f encoding."""
+    """Scene MLP and c2f encoding (representation "mlp")."""
+    grid: SceneGridFieldConfig = dc_field(default_factory=SceneGridFieldConfig)
+    """Voxel-grid field (representation "grid")."""
     sampling: SamplingConfig = dc_field(default_factory=SamplingConfig)
     """Ray sampling in the normalised, contracted scene."""
     losses: SceneLossConfig = dc_field(default_factory=SceneLossConfig)
@@ -137,7 +141,12 @@ class SceneBranch:
     def __init__(self, pose_fn: PoseFn, config: SceneBranchConfig | None = None) -> None:
         self.config = config or SceneBranchConfig()
         self.device = torch.device(self.config.device)
-        self.field = SceneField(self.config.field).to(self.device)
+        if self.config.representation == "grid":
+            self.field = SceneGridField(self.config.grid).to(self.device)
+        elif self.config.representation == "mlp":
+            self.field = SceneField(self.config.field).to(self.device)
+        else:
+            raise SceneBranchError(f"representation must be 'mlp' or 'grid', got {self.config.representation!r}")
         self.pose_fn = pose_fn
         self.views: dict[int, _View] = {}
         self.cameras: dict[int, CameraIntrinsics] = {}  # as captured, with distortion
@@ -198,7 +207,9 @@ class SceneBranch:
 
     # ---- optimisation ---------------------------------------------------------------------------------------
     def parameter_groups(self) -> list[dict]:
-        """Named Adam groups: [{"name": "scene_field", "params": [...], "lr": lr_start}]."""
+        """Named Adam groups: "scene_field" (MLPs, lr_start) and, for the grid field, "scene_grid"."""
+        if isinstance(self.field, SceneGridField):
+            return self.field.parameter_groups(self.config.lr_start)
         return [{"name": "scene_field", "params": list(self.field.parameters()), "lr": self.config.lr_start}]
 
     def learning_rate(self, step: int) -> float:

@@ -38,6 +38,9 @@ class SamplingConfig:
     """End of the linear part: a camera at radius 1 looking at the probe leaves the unit ball at t = 2."""
     far: float = 100.0
     """Farthest sample (background)."""
+    contracted_deltas: bool = True
+    """Measure interval lengths in contracted space: the background shell then has the same optical
+    extent as the inner ball, so far 'billboards' no longer win over geometry near the probe."""
 
 
 def scene_scale(T_probe_camera_list: list[np.ndarray]) -> float:
@@ -90,15 +93,14 @@ class RenderOutput:
     s_edges: torch.Tensor  # [R,S+1] interval edges in s
 
 
-def composite_weights(sigma: torch.Tensor, t_edges: torch.Tensor) -> torch.Tensor:
+def composite_weights(sigma: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
     """w_i = T_i alpha_i with alpha_i = 1 - exp(-sigma_i delta_i), T_i = prod_{j<i}(1 - alpha_j).
 
     Args:
-        sigma: [R,S] densities; t_edges: [R,S+1].
+        sigma: [R,S] densities; delta: [R,S] interval lengths.
     Returns:
         [R,S] weights.
     """
-    delta = t_edges[:, 1:] - t_edges[:, :-1]  # [R,S]
     tau = sigma * delta
     alpha = 1.0 - torch.exp(-tau)
     # Transmittance in log space: exp(-sum of earlier optical depths).
@@ -118,7 +120,12 @@ def render_rays(field, origins_n: torch.Tensor, dirs: torch.Tensor, config: Samp
     sigma, rgb = field(contract(points).reshape(-1, 3), dirs_s.reshape(-1, 3))
     sigma = sigma.reshape(n_rays, -1)  # [R,S]
     rgb = rgb.reshape(n_rays, -1, 3)  # [R,S,3]
-    w = composite_weights(sigma, t_edges)
+    if config.contracted_deltas:
+        edge_points = contract(origins_n[:, None, :] + t_edges[..., None] * dirs[:, None, :])  # [R,S+1,3]
+        delta = (edge_points[:, 1:] - edge_points[:, :-1]).norm(dim=-1)  # [R,S]
+    else:
+        delta = t_edges[:, 1:] - t_edges[:, :-1]  # [R,S]
+    w = composite_weights(sigma, delta)
     opacity = w.sum(-1)
     depth = (w * t_mid).sum(-1) / opacity.clamp_min(1e-6)
     return RenderOutput((w[..., None] * rgb).sum(1), depth, opacity, w, s_edges)

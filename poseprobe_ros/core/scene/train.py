@@ -51,7 +51,7 @@ def train_scene(frames: Sequence[Frame], poses, config: SceneBranchConfig | None
                 budget_s: float = 600.0, matches: Sequence[tuple[int, int, object]] | None = None,
                 pose_parameters: Sequence[torch.Tensor] | None = None, pose_lr: float = 1e-3,
                 max_steps: int | None = None, calibrate_steps: int = 8,
-                log: Callable[[str], None] | None = None) -> tuple[SceneBranch, SceneTrainStats]:
+                log: Callable[[str], None] | None = None, log_every: int = 200) -> tuple[SceneBranch, SceneTrainStats]:
     """Train the scene branch on `frames` within `budget_s` seconds.
 
     Args:
@@ -98,6 +98,8 @@ def train_scene(frames: Sequence[Frame], poses, config: SceneBranchConfig | None
         for g in opt.param_groups:
             if g["name"] == "poses":
                 g["lr"] = pose_lr * (pose_lr_end / pose_lr) ** min(frac / config.pose_fraction, 1.0)
+            elif g["name"] == "scene_grid":
+                g["lr"] = g.setdefault("initial_lr", g["lr"]) * (0.1 ** frac)
             else:
                 g["lr"] = branch.learning_rate(step)
         opt.zero_grad(set_to_none=True)
@@ -111,7 +113,7 @@ def train_scene(frames: Sequence[Frame], poses, config: SceneBranchConfig | None
                         p.grad = None
         opt.step()
         step += 1
-        if log and step % 200 == 0:
+        if log and step % log_every == 0:
             log(f"step {step}/{branch.config.total_steps} " + " ".join(
                 f"{k.value}={v.item():.4g}" for k, v in losses.items()))
     wall = time.perf_counter() - t0

@@ -1,0 +1,192 @@
+"""Benchmark of the scene branch (subsec:stage_1): train within a budget, PSNR/SSIM on held-out views with/without test-time pose refinement.
+
+Usage:
+    .venv/bin/python benchmarks/run_scene.py [--bags A.mcap B.mcap] [--budget-s 600] [--poses-tum DIR_OR_FILE ...]
+
+Without --poses-tum the TRAINING POSES ARE GROUND TRUTH (development mode; the JSON says so).
+With estimated poses (poses_tum.txt, T_probe_camera per keyframe) the held-out poses are
+mapped into the estimated frame by the Sim(3) between estimated and ground-truth training poses.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import torch  # noqa: E402
+
+from poseprobe_ros.bagio.reader import read_capture_bag  # noqa: E402
+from poseprobe_ros.core.geometry.quaternion import pose_to_matrix  # noqa: E402
+from poseprobe_ros.core.novel_view_eval import (  # noqa: E402
+    NovelViewEvalConfig, Sim3, align_training_poses, evaluate_novel_views)
+from poseprobe_ros.core.scene.branch import SceneBranchConfig  # noqa: E402
+from poseprobe_ros.core.scene.renders import RenderRequest, write_renders  # noqa: E402
+from poseprobe_ros.core.scene.train import downscale_frame, train_scene  # noqa: E402
+
+DEFAULT_BAGS = ["/work/shared/bags/dtu_scan37_3view.mcap", "/work/shared/bags/synth_box_3view.mcap"]
+
+
+def look_at_point(T_world_camera_list: list[np.ndarray]) -> np.ndarray:
+    """Least-squares point closest to all optical axes (the common fixation point), world frame."""
+    A, b = np.zeros((3, 3)), np.zeros(3)
+    for T in T_world_camera_list:
+        c, z = T[:3, 3], T[:3, 2]
+        P = np.eye(3) - np.outer(z, z)
+        A += P
+        b += P @ c
+    return np.linalg.solve(A, b)
+
+
+def read_tum(path: Path) -> dict[str, np.ndarray]:
+    """{stamp string: T_probe_camera} from a poses_tum.txt."""
+    poses = {}
+    for line in path.read_text().splitlines():
+        if not line.strip() or line.startswith("#"):
+            continue
+        stamp, *vals = line.split()
+        tx, ty, tz, qx, qy, qz, qw = map(float, vals)
+        poses[stamp] = pose_to_matrix(np.array([tx, ty, tz]), np.array([qx, qy, qz, qw]))
+    return poses
+
+
+def scene_matches(frames) -> tuple[list, str]:
+    """Full-image matches for L_GeoSce from core/init/matching.py, or none with the reason."""
+    try:
+        from poseprobe_ros.core.init.matching import Matcher
+    except ImportError as exc:
+        return [], f"no matcher available ({exc}); L_GeoSce inactive"
+    matcher = Matcher()
+    out = []
+    for a in range(len(frames)):
+        for b in range(a + 1, len(frames)):
+            fa, fb = frames[a], frames[b]
+            out.append((a, b, matcher.match(a, fa.rgb, fa.mask, b, fb.rgb, fb.mask, region="scene")))
+    return out, f"{sum(len(m[2].uv_a) for m in out)} scene matches over {len(out)} pairs"
+
+
+def run_bag(bag_path: str, budget_s: float, downscale: int, poses_tum: Path | None, out_root: Path,
+            eval_cfg: NovelViewEvalConfig, config: SceneBranchConfig, log) -> dict:
+    bag = read_capture_bag(bag_path)
+    frames = [downscale_frame(f, downscale) for f in bag.frames]
+    gt = bag.ground_truth
+    gt_train = [gt.T_world_camera[f.stamp] for f in frames]
+    if poses_tum is None:
+        # Development mode: ground-truth training poses, re-centred at the cameras' fixation point
+        # (stands in for the probe frame, whose origin is the probe centre).
+        centre = look_at_point(gt_train)
+        sim3 = Sim3(1.0, np.eye(3), centre)
+        poses = [sim3.probe_from_world(T) for T in gt_train]
+        pose_source = "GROUND TRUTH training poses (development mode)"
+    else:
+        est = read_tum(poses_tum)
+        poses = [est[f.stamp.to_tum()] for f in frames]
+        sim3 = align_training_poses(poses, gt_train)
+        pose_source = f"estimated poses from {poses_tum}"
+    matches, match_note = scene_matches(frames)
+    log(f"{Path(bag_path).name}: {len(frames)} views {frames[0].camera.width}x{frames[0].camera.height}, "
+        f"{pose_source}; {match_note}")
+    branch, stats = train_scene(frames, poses, config, budget_s=budget_s, matches=matches, log=log)
+    eval_views = gt.eval_views
+    if downscale > 1:
+        from dataclasses import replace
+
+        from poseprobe_ros.core.types import Frame
+        eval_views = []
+        for ev in gt.eval_views:
+            f = downscale_frame(Frame(ev.stamp, ev.rgb, np.zeros(ev.rgb.shape[:2], bool), ev.camera), downscale)
+            eval_views.append(replace(ev, rgb=f.rgb, camera=f.camera))
+    metrics, held_out = evaluate_novel_views(branch, eval_views, sim3, eval_cfg)
+    train_psnr = []
+    from poseprobe_ros.core.scene.metrics import psnr
+    keyframes = []
+    for i, f in enumerate(frames):
+        rgb, _ = branch.render(poses[i], f.camera)
+        train_psnr.append(psnr(rgb, f.rgb))
+        keyframes.append(RenderRequest(f"keyframe_{i:02d}_{f.stamp.to_tum()}", poses[i], f.camera, f.rgb))
+    write_renders(out_root / Path(bag_path).stem, branch, keyframes, held_out)
+    return {
+        "bag": Path(bag_path).name,
+        "pose_source": pose_source,
+        "matches": match_note,
+        "resolution": [frames[0].camera.width, frames[0].camera.height],
+        "n_train_views": len(frames),
+        "n_eval_views": len(eval_views),
+        "budget_s": budget_s,
+        "train_wall_s": stats.wall_s,
+        "train_steps": stats.steps,
+        "ms_per_step": stats.step_s * 1e3,
+        "config": {"n_rays": config.n_rays, "n_samples": config.sampling.n_samples,
+                   "representation": config.representation,
+                   "mlp": f"{config.field.depth}x{config.field.width}", "grid_resolution": config.grid.resolution,
+                   "c2f": [config.field.c2f_start, config.field.c2f_end],
+                   "losses": {"geo": config.losses.use_geo, "fea": config.losses.use_fea,
+                              "dist": config.losses.use_dist}, "total_steps": stats.steps},
+        "final_losses": stats.final_losses,
+        "train_view_psnr": train_psnr,
+        "novel_view": metrics,
+    }
+
+
+def scene_config(args) -> SceneBranchConfig:
+    cfg = SceneBranchConfig(n_rays=args.n_rays, representation=args.representation)
+    cfg.grid.resolution = args.grid_resolution
+    cfg.losses.use_geo, cfg.losses.use_fea, cfg.losses.use_dist = not args.no_geo, not args.no_fea, not args.no_dist
+    if args.c2f is not None:
+        cfg.field.c2f_start, cfg.field.c2f_end = args.c2f
+        cfg.grid.c2f_start, cfg.grid.c2f_end = args.c2f
+    return cfg
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--bags", nargs="+", default=DEFAULT_BAGS)
+    parser.add_argument("--budget-s", type=float, default=600.0, help="training wall-clock budget per bag")
+    parser.add_argument("--downscale", type=int, default=1)
+    parser.add_argument("--poses-tum", nargs="*", default=None, help="one poses_tum.txt per bag (estimated poses)")
+    parser.add_argument("--test-time-steps", type=int, default=NovelViewEvalConfig.test_time_steps)
+    parser.add_argument("--threads", type=int, default=0,
+                        help="torch threads; 0: 1 when the machine is busier than its cores (OpenMP stalls), else torch's default")
+    parser.add_argument("--n-rays", type=int, default=512, help="rays per step (paper 1024; CPU budget)")
+    parser.add_argument("--c2f", type=float, nargs=2, default=None, metavar=("START", "END"),
+                        help="c2f window as training fractions (default: the paper's 0.4 0.7)")
+    parser.add_argument("--representation", choices=("mlp", "grid"), default="mlp")
+    parser.add_argument("--grid-resolution", type=int, default=128)
+    for term in ("geo", "fea", "dist"):
+        parser.add_argument(f"--no-{term}", action="store_true", help=f"ablation: switch L_{term} off")
+    parser.add_argument("--out", default=str(Path(__file__).with_name("results_scene.json")))
+    parser.add_argument("--renders", default=str(Path(__file__).with_name("out_scene")))
+    args = parser.parse_args(argv)
+    torch.manual_seed(0)
+    threads = args.threads or (1 if os.getloadavg()[0] > (os.cpu_count() or 1) else torch.get_num_threads())
+    torch.set_num_threads(threads)
+    eval_cfg = NovelViewEvalConfig(test_time_steps=args.test_time_steps)
+    results = {"machine": f"{platform.node()} {os.cpu_count()} cpu, torch {torch.__version__}, "
+                          f"{threads} threads, load {os.getloadavg()[0]:.1f}", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+               "runs": []}
+    for k, bag in enumerate(args.bags):
+        tum = Path(args.poses_tum[k]) if args.poses_tum else None
+        if tum is not None and tum.is_dir():
+            tum = tum / "poses_tum.txt"
+        res = run_bag(bag, args.budget_s, args.downscale, tum, Path(args.renders), eval_cfg,
+                      scene_config(args),
+                      lambda s: print(s, flush=True))
+        nv = res["novel_view"]
+        print(f"{res['bag']}: PSNR {nv['without_refinement']['psnr']:.2f} / {nv['with_refinement']['psnr']:.2f} "
+              f"(without/with test-time refinement), SSIM {nv['without_refinement']['ssim']:.3f} / "
+              f"{nv['with_refinement']['ssim']:.3f}", flush=True)
+        results["runs"].append(res)
+        Path(args.out).write_text(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
