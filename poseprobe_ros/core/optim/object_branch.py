@@ -1,4 +1,15 @@
-"""Object branch: incremental pose optimization and joint refinement of the probe's object NeRF (L_Obj, Joint training)."""
+"""Object branch: incremental pose optimization and joint refinement of the probe's object NeRF (L_Obj, Joint training).
+
+Design for a 2-core CPU (the paper's 15k iterations of 1024 rays do not fit):
+    * geometric steps (most steps) evaluate only L_GeoObj (+ L_d, L_r on random points once
+      DeformNet trains): ray casting at matched pixels, no volume rendering;
+    * a rendered step (L_rgb + L_m + all other terms, 512 rays x 32 intervals) every
+      `render_every` steps;
+    * when views are added (>= 3) and when the joint stage starts, a poses-only L-BFGS solve of
+      the geometric terms replaces hundreds of Adam steps (ObjectOptimConfig.pose_lbfgs_iters);
+    * DeformNet is frozen at an exactly-zero output while views are added, so those SDF queries
+      are plain template lookups.
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -86,13 +97,14 @@ class ObjectScheduleConfig:
     a 2-core CPU: many cheap geometric steps (ray casting at matched pixels only) and a rendered
     step (rgb + mask + all other terms) every `render_every` steps."""
 
-    incremental_iters: int = 300
+    incremental_iters: int = 100
     """Incremental-stage steps after each added view (paper: 2k per view); `fit_incremental()` runs them."""
     auto_joint: bool = True
     """step() enters the joint stage by itself once `incremental_iters` steps have passed since the
     last added view (a view added later freezes DeformNet again, as while views are added)."""
-    joint_iters: int = 600
-    """Steps run by `fit_joint()` once all views are in."""
+    joint_iters: int = 300
+    """Steps run by `fit_joint()` once all views are in (paper: 15k in all). Joint steps cost ~10x
+    incremental ones (DeformNet in every SDF query): ~0.25 s geometric, ~0.45 s rendered here."""
     render_every: int = 10
     """Every k-th step is a rendered step; the others are geometric steps."""
     rays_per_render: int = 512
