@@ -13,7 +13,8 @@ probe_node:
     queue_size: 2  # paired frames waiting for the worker (stream mode)
     selection_period_s: 0.25  # least time between judged stream frames while refining
     render_period_s: 5.0  # least time between renders at the latest keyframe
-    render_scale: 0.5  # render resolution / keyframe resolution
+    render_scale: 0.5  # live render resolution / keyframe resolution
+    save_render_scale: 1.0  # ~/save renders/ resolution / view resolution
     pose_period_s: 0.5  # least time between pose re-publications inside a chunk
     mesh_period_s: 10.0  # least time between probe marker publications
     min_mask_fraction: 0.005  # probe area / image area for 'probe visible'

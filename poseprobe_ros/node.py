@@ -30,7 +30,7 @@ from visualization_msgs.msg import Marker
 from msg_conventions import topics
 from msg_conventions.fields import fill_message
 from msg_conventions.pose import matrix_from_pose_stamped
-from msg_conventions.qos import LATCHED, to_rclpy
+from msg_conventions.qos import LATCHED, RELIABLE, to_rclpy
 from poseprobe_ros.core.errors import ConfigError, MessageConversionError, PoseProbeError
 from poseprobe_ros.core.types import Stamp
 from poseprobe_ros.keyframes import KeyframeSelectionConfig
@@ -75,7 +75,8 @@ PARAMETERS: dict[str, _Param] = {
     "queue_size": _Param("session", "queue_size", "paired frames waiting for the worker (stream mode)"),
     "selection_period_s": _Param("session", "selection_period_s", "least time between judged stream frames while refining"),
     "render_period_s": _Param("session", "render_period_s", "least time between renders at the latest keyframe"),
-    "render_scale": _Param("session", "render_scale", "render resolution / keyframe resolution"),
+    "render_scale": _Param("session", "render_scale", "live render resolution / keyframe resolution"),
+    "save_render_scale": _Param("session", "save_render_scale", "~/save renders/ resolution / view resolution"),
     "pose_period_s": _Param("session", "pose_period_s", "least time between pose re-publications inside a chunk"),
     "mesh_period_s": _Param("session", "mesh_period_s", "least time between probe marker publications"),
     "min_mask_fraction": _Param("selection", "min_mask_fraction", "probe area / image area for 'probe visible'"),
@@ -162,10 +163,11 @@ class ProbeNode(Node):
             Image, topics.NODE_PROBE_MASK, self._on_mask, qos_profile_sensor_data,
             callback_group=self._input_group, qos_overriding_options=overrides(),
         )
-        # camera_info: a per-frame stream (best effort matches any publisher) and a latched one
-        # (transient local receives the value published once before we started).
+        # camera_info: a per-frame stream (reliable: a lost info would cost its frame; override to
+        # best_effort for best-effort publishers) and a latched one (transient local receives the value
+        # published once before we started). Duplicates are harmless: infos are keyed by stamp.
         self.create_subscription(
-            CameraInfo, topics.NODE_CAMERA_INFO, self._on_camera_info, qos_profile_sensor_data,
+            CameraInfo, topics.NODE_CAMERA_INFO, self._on_camera_info, to_rclpy(RELIABLE),
             callback_group=self._input_group, qos_overriding_options=overrides(),
         )
         self.create_subscription(

@@ -93,7 +93,8 @@ def test_bag_through_node_poses_renders_accuracy_and_sigterm(dds, tmp_path):
     node_log = tmp_path / "node.log"
     proc = rosutil.start_node(
         env, node_log, "keyframe_mode:=views", f"max_refine_steps:={REFINE_STEPS}", "refine_chunk_steps:=2",
-        "render_period_s:=0.0", "render_scale:=0.25", f"output_dir:={out_dir}", "probe_frame:=probe",
+        "render_period_s:=0.0", "render_scale:=0.25", "save_render_scale:=0.25", f"output_dir:={out_dir}",
+        "probe_frame:=probe",
         # Every frame of a views bag is a keyframe: take them reliably (QoS override of the sensor-data default).
         "qos_overrides./camera/image_raw.subscription.reliability:=reliable",
         "qos_overrides./probe/mask.subscription.reliability:=reliable",
@@ -137,9 +138,14 @@ def test_bag_through_node_poses_renders_accuracy_and_sigterm(dds, tmp_path):
         first_arrival = {}
         for t, m in poses:
             first_arrival.setdefault(Stamp.from_msg(m.header.stamp), t)
+        last_arrival = {}
+        for t, m in poses:
+            last_arrival[Stamp.from_msg(m.header.stamp)] = t
         for s in stamps:
             mask_sent = sent[("/probe/mask", s.to_tum())]
             assert 0 < first_arrival[s] - mask_sent < FIRST_POSE_BOUND_S, (s, first_arrival[s] - mask_sent)
+            print(f"latency {s}: first pose {first_arrival[s] - mask_sent:.2f} s, "
+                  f"last refined pose {last_arrival[s] - mask_sent:.2f} s after its mask was sent")
 
         # Accuracy of the latest pose per keyframe vs ground truth after Sim(3) alignment.
         from msg_conventions.pose import matrix_from_pose
@@ -171,6 +177,27 @@ def test_bag_through_node_poses_renders_accuracy_and_sigterm(dds, tmp_path):
         values = listener.last_values()
         assert values["keyframes"] == "3" and values["registered_views"] == "3"
         assert float(values["keyframe_0_first_pose_latency_s"]) > 0
+
+        # Parameters are validated on set; ~/save writes the results folder.
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParameters
+        from std_srvs.srv import Trigger
+
+        def call(client, request, timeout=120.0):
+            assert client.wait_for_service(timeout_sec=30)
+            future = client.call_async(request)
+            assert rosutil.spin_until(executor, future.done, timeout)
+            return future.result()
+
+        bad = Parameter(name="keyframe_mode", value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value="all"))
+        reply = call(node.create_client(SetParameters, "/probe_node/set_parameters"), SetParameters.Request(parameters=[bad]))
+        assert not reply.results[0].successful and "keyframe_mode" in reply.results[0].reason
+        saved = call(node.create_client(Trigger, "/probe_node/save"), Trigger.Request())
+        assert saved.success, saved.message
+        lines = (out_dir / "poses_tum.txt").read_text().splitlines()
+        assert [line.split()[0] for line in lines] == [s.to_tum() for s in stamps]
+        assert (out_dir / "metrics.json").is_file() and (out_dir / "probe_mesh.ply").is_file()
+        assert len(list((out_dir / "renders").glob("keyframe_*_rgb.png"))) == len(stamps)
     finally:
         code = rosutil.stop(proc, signal.SIGTERM, timeout=60)
     log = node_log.read_text()
