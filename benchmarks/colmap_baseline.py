@@ -75,7 +75,7 @@ def run_bag(path: Path) -> dict:
     ev = evaluate_poses(ests, bag.ground_truth) if len(poses) >= 2 else None
     row = {"bag": path.name, "views": len(frames), "registered": len(poses), "wall_s": wall}
     for name in ("umeyama", "pair_anchored"):
-        e = None if ev is None else ev.by_alignment[name]
+        e = None if ev is None else ev.by_alignment.get(name)
         row[f"{name}_rot_deg"] = None if e is None else e.mean_rot_deg
         row[f"{name}_trans_x100"] = None if e is None else e.mean_trans_x100
     return row

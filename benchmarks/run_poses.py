@@ -49,7 +49,7 @@ def run_bag(path: Path, config: PipelineConfig, max_steps: int, keyframes: int) 
     for tag, ests in (("first", run.first_estimates), ("final", run.estimates)):
         ev = evaluate_poses([(e.stamp, e.T_probe_camera) for e in ests], bag.ground_truth)
         for name in ("umeyama", "pair_anchored"):
-            e = None if ev is None else ev.by_alignment[name]
+            e = None if ev is None else ev.by_alignment.get(name)
             row[f"{tag}_{name}_rot_deg"] = None if e is None else e.mean_rot_deg
             row[f"{tag}_{name}_trans_x100"] = None if e is None else e.mean_trans_x100
     return row

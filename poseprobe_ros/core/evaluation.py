@@ -33,7 +33,7 @@ class AlignedErrors:
 
 @dataclass
 class PoseEvaluation:
-    """Errors of every evaluated view under both alignments."""
+    """Errors of every evaluated view under both alignments ("umeyama" only with >= 3 evaluated views)."""
 
     n_views: int
     n_evaluated: int
@@ -84,6 +84,9 @@ def evaluate_poses(estimates: list[tuple[Stamp, np.ndarray | None]], ground_trut
         return None
     c_est = np.stack([T[:3, 3] for T in est])
     c_gt = np.stack([T[:3, 3] for T in gt])
-    sims = {"umeyama": umeyama(c_est, c_gt, with_scale=True), "pair_anchored": pair_anchored(est[0], est[1], gt[0], gt[1])}
+    sims = {"pair_anchored": pair_anchored(est[0], est[1], gt[0], gt[1])}
+    if len(stamps) >= 3:  # two centres leave the rotation about their baseline free
+        sims["umeyama"] = umeyama(c_est, c_gt, with_scale=True)
     return PoseEvaluation(n_views=len(estimates), n_evaluated=len(stamps),
-                          by_alignment={k: _errors(k, sims[k], stamps, est, gt) for k in ALIGNMENTS}, missing=missing)
+                          by_alignment={k: _errors(k, sims[k], stamps, est, gt) for k in ALIGNMENTS if k in sims},
+                          missing=missing)

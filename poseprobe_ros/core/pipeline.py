@@ -153,8 +153,15 @@ class PoseProbePipeline:
         except RegistrationError as exc:
             view.estimate = ViewEstimate(frame.stamp, False, None, str(exc), 0, 0.0)
         if view.estimate.registered:
-            self._refiner = None  # the problem changed; rebuilt lazily from the current poses
+            self._drop_refiner()
         return view.estimate
+
+    def _drop_refiner(self) -> None:
+        """The problem changed: keep the fitted cuboid, rebuild the refiner lazily from the current poses."""
+        if self._refiner is not None:
+            self._half = self._refiner.half_extents()
+            self._template = None
+        self._refiner = None
 
     def retry_unregistered(self) -> list[ViewEstimate]:
         """Try again every view that failed (more views may be posed now); returns the estimates."""
@@ -166,7 +173,7 @@ class PoseProbePipeline:
                     est = ViewEstimate(v.frame.stamp, False, None, str(exc), 0, 0.0)
                 if est.registered:
                     v.estimate = est
-                    self._refiner = None
+                    self._drop_refiner()
         return self.estimates()
 
     def _register(self, index: int) -> ViewEstimate:

@@ -63,3 +63,9 @@ def test_umeyama_translation_error_matches_evo_ape():
     ape.process_data((ref, tr))
     assert np.isclose(ape.get_statistic(metrics.StatisticsType.mean) * 100, ev.by_alignment["umeyama"].mean_trans_x100,
                       rtol=1e-6)
+
+
+def test_two_views_have_no_umeyama():
+    stamps, gt = _views(n=2)
+    ev = evaluate_poses(_to_est(gt, stamps), GroundTruth(T_world_camera=gt))
+    assert "umeyama" not in ev.by_alignment and "pair_anchored" in ev.by_alignment
