@@ -50,6 +50,7 @@ class ScriptedPipeline:
         if frame.stamp in self.refuse:
             raise RegistrationError(f"probe at {frame.stamp} too small")
         self.views.append(frame.stamp)
+        self.steps_at_last_add = self.steps
         return self.estimates()[-1]
 
     def estimates(self):
@@ -153,12 +154,12 @@ def test_views_mode_poses_then_refined_poses_in_worker_thread():
         first = {p.stamp for p in rec.poses if not p.refined}
         assert first == set(stamps)
         assert any(p.refined for p in rec.poses)  # refinement moved them and they were re-published
-        assert pipe.steps == 30  # budget after the latest keyframe, exactly
+        assert pipe.steps - pipe.steps_at_last_add == 30  # budget after the latest keyframe, exactly
         assert threading.get_ident() not in pipe.thread_ids and len(pipe.thread_ids) == 1
         assert rec.renders and rec.renders[-1].rgb.shape == (H // 2, W // 2, 3)
         assert rec.meshes
         st = s.status()
-        assert st.keyframes == 3 and st.registered == 3 and st.iteration == 30
+        assert st.keyframes == 3 and st.registered == 3 and st.iteration == pipe.steps
         assert all(x is not None for x in st.latency_first_pose_s)
     finally:
         assert s.stop(5)

@@ -48,7 +48,12 @@ def test_bad_input_reported_node_survives_bounded_memory_sigint(dds, tmp_path):
 
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, to_rclpy(RELIABLE))
     node_log = tmp_path / "node.log"
-    proc = rosutil.start_node(env, node_log, "keyframe_mode:=stream", "max_refine_steps:=0", "diagnostics_period_s:=0.5")
+    proc = rosutil.start_node(
+        env, node_log, "keyframe_mode:=stream", "max_refine_steps:=0", "diagnostics_period_s:=0.5",
+        # The good frame must not be lost to a dropped UDP fragment on a loaded box: reliable inputs.
+        "qos_overrides./camera/image_raw.subscription.reliability:=reliable",
+        "qos_overrides./probe/mask.subscription.reliability:=reliable",
+    )
     try:
         assert rosutil.spin_until(executor, lambda: "state" in latest, 60), rosutil.tail(node_log)
         pub_log = tmp_path / "publisher.log"
