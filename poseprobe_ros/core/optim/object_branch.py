@@ -146,6 +146,10 @@ class ObjectOptimConfig:
     """Pose learning rate after `pose_lr_decay_steps` (paper: 1e-4, exponential decay)."""
     pose_lr_decay_steps: int = 1000
     """Steps over which each view's pose lr decays (counted from when the view was added)."""
+    pose_joint_fraction: float = 0.3
+    """Share of the joint stage during which poses still move (paper: poses are optimised only in
+    the first 30% of training); afterwards only the shape and appearance train, so DeformNet
+    cannot trade shape for pose drift. 1.0 = poses train to the end."""
     feature_lr: float = 0.1
     """Feature voxel grid (paper: 0.1)."""
     mlp_lr: float = 1e-3
@@ -319,10 +323,12 @@ class ObjectBranch:
     # -- optimisation ---------------------------------------------------------------------
     def _update_schedules(self) -> None:
         o, s = self.config.optim, self.config.schedule
+        poses_done = self.stage is Stage.JOINT and self.joint_iteration >= o.pose_joint_fraction * s.joint_iters
         for v in self.views.values():
             k = self.iteration - v.added_at
             frac = min(k / max(o.pose_lr_decay_steps, 1), 1.0)
-            self._group(f"pose_{v.index}")["lr"] = o.pose_lr_init * (o.pose_lr_final / o.pose_lr_init) ** frac
+            lr = o.pose_lr_init * (o.pose_lr_final / o.pose_lr_init) ** frac
+            self._group(f"pose_{v.index}")["lr"] = 0.0 if poses_done else lr
         if self.stage is Stage.JOINT:  # the window only opens, so re-entering the stage keeps the shape
             frac = self.joint_iteration / max(s.joint_iters, 1)
             enc = self.field.deform.encoding

@@ -143,3 +143,21 @@ def test_adam_only_reduces_pose_error(scene):
     br.fit_incremental(150)
     after = _rot_errors(br, scene)
     assert after.mean() < before.mean() / 1.5, (before, after)  # Adam at 1e-3 rad/step: slow but steady
+
+
+def test_poses_stop_after_joint_fraction(scene):
+    cfg = _config(render_every=10**6, incremental_iters=0, joint_iters=4)
+    cfg.optim.pose_joint_fraction = 0.5
+    cfg.optim.pose_lbfgs_iters = 0
+    br = ObjectBranch(cfg, CuboidTemplate(scene.half_extents, 32))
+    inits = _inits(scene, 3.0, 0.03)
+    for v in range(3):
+        br.add_view(v, scene.frames[v], inits[v])
+    br.set_matches(_matches(scene, 40))
+    br.step()
+    br.step()
+    assert br.stage is Stage.JOINT and not np.allclose(br.T_probe_camera(1), inits[1], atol=1e-9)
+    moved = br.T_probe_camera(1)
+    br.step()
+    br.step()
+    assert np.allclose(br.T_probe_camera(1), moved, atol=1e-12)
