@@ -158,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--n-rays", type=int, default=512, help="rays per step (paper 1024; CPU budget)")
     parser.add_argument("--c2f", type=float, nargs=2, default=None, metavar=("START", "END"),
                         help="c2f window as training fractions (default: the paper's 0.4 0.7)")
-    parser.add_argument("--representation", choices=("mlp", "grid"), default="mlp")
+    parser.add_argument("--representation", choices=("mlp", "grid"), default="grid")
     parser.add_argument("--grid-resolution", type=int, default=128)
     for term in ("geo", "fea", "dist"):
         parser.add_argument(f"--no-{term}", action="store_true", help=f"ablation: switch L_{term} off")

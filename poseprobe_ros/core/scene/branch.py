@@ -77,7 +77,7 @@ class SceneLossConfig:
 class SceneBranchConfig:
     """Everything the scene branch needs; paper values as defaults where the paper gives one."""
 
-    representation: str = "mlp"
+    representation: str = "grid"
     """"mlp" (BARF-style c2f MLP, SceneField) or "grid" (DVGO-style voxel grids + colour MLP, SceneGridField)."""
     field: SceneFieldConfig = dc_field(default_factory=SceneFieldConfig)
     """Scene MLP and c2f encoding (representation "mlp")."""

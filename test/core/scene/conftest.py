@@ -6,6 +6,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """One torch thread: on this shared 2-core box, 2 OpenMP threads stall 3-5x when other jobs run."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 BAG = Path("/work/shared/bags/synth_box_3view.mcap")
 
 

@@ -41,7 +41,7 @@ def test_zero_at_identity_and_grows_with_pose_error(synth_views):
 def test_branch_feature_loss_vanishes_for_identical_views(synth_views):
     frames, poses, _ = synth_views
     T = torch.as_tensor(poses[0], dtype=torch.float32)
-    cfg = SceneBranchConfig(n_rays=128, n_feature_rays=128, total_steps=100)
+    cfg = SceneBranchConfig(n_rays=128, n_feature_rays=128, total_steps=100, min_opacity=0.0)  # untrained: accept any depth
     branch = SceneBranch(lambda i: T, cfg)
     branch.add_view(0, frames[0])
     branch.add_view(1, frames[0])

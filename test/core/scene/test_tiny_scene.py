@@ -12,16 +12,17 @@ from poseprobe_ros.core.scene.renders import RenderRequest, write_renders
 from poseprobe_ros.core.scene.sampling import SamplingConfig
 from poseprobe_ros.core.scene.train import downscale_frame, train_scene
 
-TRAIN_PSNR_DB = 20.0  # stated target on the 60x45 training views after 300 steps
+TRAIN_PSNR_DB = 22.0  # stated target on the 60x45 training views after 200 steps (grid field, 64^3)
 
 
 def test_tiny_scene_reaches_training_psnr(synth_views, tmp_path):
     frames, poses, bag = synth_views
     cfg = SceneBranchConfig(n_rays=256, sampling=SamplingConfig(n_samples=32),
                             losses=SceneLossConfig(use_fea=False, use_geo=False))
+    cfg.grid.resolution = 64
     t0 = time.perf_counter()
-    branch, stats = train_scene(frames, poses, cfg, max_steps=300)
-    assert stats.steps == 300 and time.perf_counter() - t0 < 90
+    branch, stats = train_scene(frames, poses, cfg, max_steps=200)
+    assert stats.steps == 200 and time.perf_counter() - t0 < 100
     values = [psnr(branch.render(T, f.camera)[0], f.rgb) for T, f in zip(poses, frames)]
     assert min(values) > TRAIN_PSNR_DB, values
 
