@@ -5,7 +5,7 @@ Design for a 2-core CPU (the paper's 15k iterations of 1024 rays do not fit):
       DeformNet trains): ray casting at matched pixels, no volume rendering;
     * a rendered step (L_rgb + L_m + all other terms, 512 rays x 32 intervals) every
       `render_every` steps;
-    * when views are added (>= 3) and when the joint stage starts, a poses-only L-BFGS solve of
+    * when views are added (>= 3 views; optionally when the joint stage starts), a poses-only L-BFGS solve of
       the geometric terms replaces hundreds of Adam steps (ObjectOptimConfig.pose_lbfgs_iters);
     * DeformNet is frozen at an exactly-zero output while views are added, so those SDF queries
       are plain template lookups.
@@ -163,6 +163,9 @@ class ObjectOptimConfig:
     terms. 0 = the paper's Adam only."""
     pose_lbfgs_rounds: int = 3
     """L-BFGS restarts per solve (each of `pose_lbfgs_iters` iterations, fresh curvature history)."""
+    pose_solve_at_joint: bool = False
+    """Also run the solve when the joint stage begins. Off: with real (outlier-laden) matches the
+    geometric optimum can be worse than the poses the rendered mask/rgb terms have reached."""
     pose_solve_min_views: int = 3
     """Smallest number of views for that solve: two views of one planar face leave a 4-dof family
     of poses with the same projection distance, which the solve would wander along."""
@@ -318,7 +321,7 @@ class ObjectBranch:
         self.stage = Stage.JOINT
         self.joint_iteration = 0
         self._set_deform_trainable(True)
-        self._pose_solve_pending = True
+        self._pose_solve_pending = self._pose_solve_pending or self.config.optim.pose_solve_at_joint
 
     # -- optimisation ---------------------------------------------------------------------
     def _update_schedules(self) -> None:
