@@ -163,9 +163,9 @@ class ObjectOptimConfig:
     terms. 0 = the paper's Adam only."""
     pose_lbfgs_rounds: int = 3
     """L-BFGS restarts per solve (each of `pose_lbfgs_iters` iterations, fresh curvature history)."""
-    pose_solve_at_joint: bool = False
-    """Also run the solve when the joint stage begins. Off: with real (outlier-laden) matches the
-    geometric optimum can be worse than the poses the rendered mask/rgb terms have reached."""
+    pose_solve_at_joint: bool = True
+    """Also run the solve when the joint stage begins (helps camera centres on exact matches; with
+    outlier-laden real matches the geometric optimum can be worse than the rendered terms' poses)."""
     pose_solve_min_views: int = 3
     """Smallest number of views for that solve: two views of one planar face leave a 4-dof family
     of poses with the same projection distance, which the solve would wander along."""
