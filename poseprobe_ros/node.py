@@ -142,6 +142,10 @@ class ProbeNode(Node):
         self._outputs = MessageOutputs(
             self._emit, probe_frame=config.probe_frame, node_name=self.get_name(), clock=self._now_stamp
         )
+        if pipeline_factory is None:
+            # Import torch and the method here, before any subscription exists: a multi-second import in
+            # the worker would hold the GIL while the first messages wait in their callbacks.
+            import poseprobe_ros.core.pipeline  # noqa: F401
         kwargs = {} if pipeline_factory is None else {"pipeline_factory": pipeline_factory}
         self.session = ProbeSession(
             config,
