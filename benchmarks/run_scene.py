@@ -27,7 +27,7 @@ import torch  # noqa: E402
 from poseprobe_ros.bagio.reader import read_capture_bag  # noqa: E402
 from poseprobe_ros.core.geometry.quaternion import pose_to_matrix  # noqa: E402
 from poseprobe_ros.core.novel_view_eval import (  # noqa: E402
-    NovelViewEvalConfig, Sim3, align_training_poses, evaluate_novel_views)
+    NovelViewEvalConfig, align_training_poses, evaluate_novel_views, identity_sim3, probe_from_world)
 from poseprobe_ros.core.scene.branch import SceneBranchConfig  # noqa: E402
 from poseprobe_ros.core.scene.renders import RenderRequest, write_renders  # noqa: E402
 from poseprobe_ros.core.scene.train import downscale_frame, train_scene  # noqa: E402
@@ -83,8 +83,8 @@ def run_bag(bag_path: str, budget_s: float, downscale: int, poses_tum: Path | No
         # Development mode: ground-truth training poses, re-centred at the cameras' fixation point
         # (stands in for the probe frame, whose origin is the probe centre).
         centre = look_at_point(gt_train)
-        sim3 = Sim3(1.0, np.eye(3), centre)
-        poses = [sim3.probe_from_world(T) for T in gt_train]
+        sim3 = identity_sim3(centre)
+        poses = [probe_from_world(sim3, T) for T in gt_train]
         pose_source = "GROUND TRUTH training poses (development mode)"
     else:
         est = read_tum(poses_tum)

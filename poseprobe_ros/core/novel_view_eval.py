@@ -1,9 +1,9 @@
 """Novel-view synthesis evaluation (Metrics): held-out poses mapped by the training-pose Sim(3), test-time pose refinement, PSNR/SSIM/LPIPS.
 
 Convention:
-    * `Sim3` maps the estimated probe frame into the ground-truth world frame:
-      x_world = scale * R @ x_probe + t. A held-out T_world_camera becomes
-      T_probe_camera = [R^T R_wc | R^T (t_wc - t) / scale].
+    * `Sim3` (core/geometry/alignment.py) maps the estimated probe frame into the ground-truth
+      world frame: x_world = s R x_probe + t. A held-out T_world_camera becomes
+      T_probe_camera = [R^T R_wc | R^T (t_wc - t) / s].
     * Test-time refinement follows the project's pose-delta convention
       T_probe_camera = T_init @ se3_exp(xi), xi rotation first (core/geometry/se3.py),
       optimising only xi against the held-out image with the scene frozen.
@@ -12,11 +12,12 @@ Convention:
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from .geometry.alignment import Sim3, umeyama
 from .geometry.camera import undistort_image
 from .geometry.se3 import se3_exp
 from .scene.branch import SceneBranch
@@ -25,31 +26,28 @@ from .scene.sampling import render_rays
 from .types import EvalView
 
 
-@dataclass
-class Sim3:
-    """Similarity x_world = scale * R @ x_probe + t (estimated probe frame -> ground-truth world)."""
+def probe_from_world(sim3: Sim3, T_world_camera: np.ndarray) -> np.ndarray:
+    """T_probe_camera [4,4] (estimate frame) of a camera given in the ground-truth world frame.
 
-    scale: float = 1.0
-    R: np.ndarray = field(default_factory=lambda: np.eye(3))
-    t: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    Inverse of `Sim3.apply_pose`: rotation R^T R_wc, centre R^T (t_wc - t) / s.
+    """
+    T = np.asarray(T_world_camera, dtype=np.float64)
+    out = np.eye(4)
+    out[:3, :3] = sim3.R.T @ T[:3, :3]
+    out[:3, 3] = sim3.R.T @ (T[:3, 3] - sim3.t) / sim3.s
+    return out
 
-    def probe_from_world(self, T_world_camera: np.ndarray) -> np.ndarray:
-        """T_probe_camera [4,4] of a camera given in the world frame."""
-        T = np.asarray(T_world_camera, dtype=np.float64)
-        out = np.eye(4)
-        out[:3, :3] = self.R.T @ T[:3, :3]
-        out[:3, 3] = self.R.T @ (T[:3, 3] - self.t) / self.scale
-        return out
+
+def identity_sim3(t: np.ndarray | None = None) -> Sim3:
+    """Sim(3) with unit scale and no rotation (estimate frame = world frame shifted by t)."""
+    return Sim3(1.0, np.eye(3), np.zeros(3) if t is None else np.asarray(t, dtype=np.float64))
 
 
 def align_training_poses(T_probe_camera_est: list[np.ndarray], T_world_camera_gt: list[np.ndarray]) -> Sim3:
     """Sim(3) (Umeyama on camera centres, core/geometry/alignment.py) from estimated to ground-truth training poses."""
-    from .geometry import alignment
-
     src = np.stack([np.asarray(T)[:3, 3] for T in T_probe_camera_est])  # [V,3]
     dst = np.stack([np.asarray(T)[:3, 3] for T in T_world_camera_gt])  # [V,3]
-    scale, R, t = alignment.umeyama(src, dst, with_scale=True)
-    return Sim3(float(scale), np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64))
+    return umeyama(src, dst, with_scale=True)
 
 
 @dataclass
@@ -132,7 +130,7 @@ def evaluate_novel_views(branch: SceneBranch, eval_views: list[EvalView], sim3: 
     lpips_reason = None
     for k, ev in enumerate(eval_views):
         reference = undistort_image(ev.rgb, ev.camera)
-        T_init = sim3.probe_from_world(ev.T_world_camera)
+        T_init = probe_from_world(sim3, ev.T_world_camera)
         entry = {"stamp": ev.stamp.to_tum()}
         for label, T in (("without_refinement", T_init),
                          ("with_refinement", refine_eval_pose(branch, T_init, reference, ev.camera.K, config, k))):

@@ -7,7 +7,8 @@ import torch
 from poseprobe_ros.core.geometry.camera import project
 from poseprobe_ros.core.geometry.se3 import se3_exp
 from poseprobe_ros.core.losses.scene_geometric import scene_projection_loss
-from poseprobe_ros.core.novel_view_eval import Sim3
+from poseprobe_ros.core.geometry.alignment import Sim3
+from poseprobe_ros.core.novel_view_eval import align_training_poses, probe_from_world
 
 
 def _look_at(centre: np.ndarray) -> np.ndarray:
@@ -44,5 +45,14 @@ def test_convention_sim3_maps_world_pose_into_probe_frame():
     T_probe_camera = _look_at(np.array([1.0, 0.5, 0.3]))
     T_world_camera = np.eye(4)
     T_world_camera[:3, :3] = R @ T_probe_camera[:3, :3]
-    T_world_camera[:3, 3] = sim3.scale * R @ T_probe_camera[:3, 3] + sim3.t
-    assert np.allclose(sim3.probe_from_world(T_world_camera), T_probe_camera, atol=1e-12)
+    T_world_camera[:3, 3] = sim3.s * R @ T_probe_camera[:3, 3] + sim3.t
+    assert np.allclose(probe_from_world(sim3, T_world_camera), T_probe_camera, atol=1e-12)
+    assert np.allclose(sim3.apply_pose(probe_from_world(sim3, T_world_camera)), T_world_camera, atol=1e-12)
+
+
+def test_training_pose_alignment_recovers_sim3():
+    R = se3_exp(np.array([0.1, 0.4, -0.3, 0, 0, 0]))[:3, :3]
+    est = [_look_at(c) for c in (np.array([1.0, 0, 0.3]), np.array([0, 1.0, 0.4]), np.array([-0.7, 0.7, 0.2]))]
+    gt = [Sim3(3.0, R, np.array([1.0, 2.0, 3.0])).apply_pose(T) for T in est]
+    sim3 = align_training_poses(est, gt)
+    assert np.isclose(sim3.s, 3.0) and np.allclose(sim3.R, R) and np.allclose(probe_from_world(sim3, gt[1]), est[1])

@@ -5,7 +5,7 @@ import time
 
 import numpy as np
 
-from poseprobe_ros.core.novel_view_eval import NovelViewEvalConfig, Sim3, evaluate_novel_views
+from poseprobe_ros.core.novel_view_eval import NovelViewEvalConfig, evaluate_novel_views, identity_sim3
 from poseprobe_ros.core.scene.branch import SceneBranchConfig, SceneLossConfig
 from poseprobe_ros.core.scene.metrics import psnr
 from poseprobe_ros.core.scene.renders import RenderRequest, write_renders
@@ -32,7 +32,7 @@ def test_tiny_scene_reaches_training_psnr(synth_views, tmp_path):
     from poseprobe_ros.core.types import Frame
     ev = bag.ground_truth.eval_views[0]
     small = downscale_frame(Frame(ev.stamp, ev.rgb, np.zeros(ev.rgb.shape[:2], bool), ev.camera), 8)
-    metrics, held = evaluate_novel_views(branch, [replace(ev, rgb=small.rgb, camera=small.camera)], Sim3(),
+    metrics, held = evaluate_novel_views(branch, [replace(ev, rgb=small.rgb, camera=small.camera)], identity_sim3(),
                                          NovelViewEvalConfig(test_time_steps=5, test_time_rays=64))
     assert np.isfinite(metrics["without_refinement"]["psnr"]) and 0 < metrics["with_refinement"]["ssim"] <= 1
     paths = write_renders(tmp_path, branch, [RenderRequest("kf0", poses[0], frames[0].camera, frames[0].rgb)], held)
