@@ -19,8 +19,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
-from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy._rclpy_pybind11 import RCLError
 from sensor_msgs.msg import CameraInfo, Image
@@ -168,18 +167,14 @@ class ProbeNode(Node):
             callback_group=self._input_group, qos_overriding_options=overrides(),
         )
         # camera_info: a per-frame stream (reliable: a lost info would cost its frame; override to
-        # best_effort for best-effort publishers) and a latched one (transient local receives the value
-        # published once before we started). Duplicates are harmless: infos are keyed by stamp.
+        # best_effort for best-effort publishers); for a latched publisher a transient-local subscription
+        # is added when one is discovered (adopting its QoS, as camera_calibration does), so that the value
+        # published once before we started arrives. Duplicates are harmless: infos are keyed by stamp.
         self.create_subscription(
             CameraInfo, topics.NODE_CAMERA_INFO, self._on_camera_info, to_rclpy(RELIABLE),
             callback_group=self._input_group, qos_overriding_options=overrides(),
         )
-        self.create_subscription(
-            CameraInfo, topics.NODE_CAMERA_INFO, self._on_camera_info, to_rclpy(LATCHED),
-            callback_group=self._input_group,
-            # A per-frame (volatile) publisher is incompatible with this one by design: the other one takes it.
-            event_callbacks=SubscriptionEventCallbacks(incompatible_qos=lambda event: None),
-        )
+        self._latched_info_sub = None  # created once a transient-local camera_info publisher shows up
         self.create_subscription(
             PoseStamped, topics.RENDER_POSE, self._on_render_pose, 10, callback_group=self._worker_group
         )
@@ -241,6 +236,19 @@ class ProbeNode(Node):
     # ---- callbacks: timers -------------------------------------------------------------------
     def _on_poll(self) -> None:
         self.session.poll()
+        if self._latched_info_sub is None:
+            self._adopt_latched_camera_info()
+
+    def _adopt_latched_camera_info(self) -> None:
+        topic = self.resolve_topic_name(topics.NODE_CAMERA_INFO)
+        for info in self.get_publishers_info_by_topic(topic):
+            if info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL:
+                self._latched_info_sub = self.create_subscription(
+                    CameraInfo, topics.NODE_CAMERA_INFO, self._on_camera_info, to_rclpy(LATCHED),
+                    callback_group=self._input_group,
+                )
+                self.get_logger().info(f"{topic}: latched publisher found, subscribed transient local")
+                return
 
     def _on_diagnostics(self) -> None:
         self._outputs.publish_status(self.session.status())

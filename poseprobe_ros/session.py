@@ -905,14 +905,18 @@ class ProbeSession:
             pairs = [(est.T_probe_camera, gt_train[kf.frame.stamp]) for kf, est in posed if kf.frame.stamp in gt_train]
             if eval_views and len(pairs) >= 2:
                 from poseprobe_ros.core.geometry.alignment import umeyama
-                from poseprobe_ros.core.novel_view_eval import Sim3
 
-                # Evaluation only: held-out ground-truth poses mapped into the probe frame by the training Sim(3).
+                # Evaluation only: held-out ground-truth poses mapped into the probe frame by the training
+                # Sim(3) x_world = s R x_probe + t, i.e. T_probe_camera = [R^T R_wc | R^T (t_wc - t) / s].
                 fit = umeyama(np.stack([a[:3, 3] for a, _ in pairs]), np.stack([b[:3, 3] for _, b in pairs]))
-                sim3 = Sim3(float(fit.s), np.asarray(fit.R, dtype=np.float64), np.asarray(fit.t, dtype=np.float64))
+                R, t, sc = np.asarray(fit.R, dtype=np.float64), np.asarray(fit.t, dtype=np.float64), float(fit.s)
                 for i, view in enumerate(eval_views):
+                    T_wc = np.asarray(view.T_world_camera, dtype=np.float64)
+                    T_probe_camera = np.eye(4)
+                    T_probe_camera[:3, :3] = R.T @ T_wc[:3, :3]
+                    T_probe_camera[:3, 3] = R.T @ (T_wc[:3, 3] - t) / sc
                     cam = scaled_camera(view.camera, scale)
-                    rgb, depth = self._pipeline.render(sim3.probe_from_world(view.T_world_camera), cam)
+                    rgb, depth = self._pipeline.render(T_probe_camera, cam)
                     write_view(tmp, f"eval_{i:02d}_{view.stamp.to_tum()}", rgb, depth, view.rgb if scale == 1.0 else None)
             final = directory / "renders"
             old = directory / f".renders.old.{time.monotonic_ns()}"

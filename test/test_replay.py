@@ -52,6 +52,11 @@ def test_results_folder_complete_with_exact_stamps(replayed):
     assert sum(name.startswith("eval_") and name.endswith("_rgb.png") for name in renders) == len(
         truth.ground_truth.eval_views
     )
+    import numpy as np
+
+    # Held-out poses mapped into the probe frame by the training Sim(3): the probe is in view.
+    depths = [np.load(replayed / "renders" / n) for n in renders if n.startswith("eval_") and n.endswith(".npy")]
+    assert depths and all((d > 0).mean() > 0.01 for d in depths)
 
 
 def test_output_mcap_readable_by_rosbags_and_mcap_ros2(replayed):
