@@ -31,7 +31,9 @@ class Est:
 class ScriptedPipeline:
     """Test double: registers every view at a known pose; refine() nudges poses toward truth step by step."""
 
-    def __init__(self, fail_refine_at: int | None = None, slow_add_s: float = 0.0, refuse: set | None = None):
+    def __init__(self, fail_refine_at: int | None = None, slow_add_s: float = 0.0, refuse: set | None = None,
+                 unregistered: set | None = None):
+        self.unregistered = unregistered or set()
         self.views: list = []
         self.steps = 0
         self.fail_refine_at = fail_refine_at
@@ -55,7 +57,10 @@ class ScriptedPipeline:
 
     def estimates(self):
         err = 0.05 / (1 + self.steps)
-        return [Est(s, True, self._T(i, err)) for i, s in enumerate(self.views)]
+        return [
+            Est(s, False, None, "PnP failed") if s in self.unregistered else Est(s, True, self._T(i, err))
+            for i, s in enumerate(self.views)
+        ]
 
     def refine(self, max_steps=None, should_stop=None, on_progress=None):
         self.thread_ids.add(threading.get_ident())
@@ -359,3 +364,28 @@ def test_config_validation_names_field():
         SessionConfig(keyframe_mode="all").validate()
     with pytest.raises(ConfigError, match="device"):
         SessionConfig(device="tpu").validate()
+
+
+def test_unregistered_keyframe_kept_counted_and_not_published():
+    pipe = ScriptedPipeline(unregistered={Stamp(1, 123456789)})
+    s, rec, _ = session(pipe)
+    try:
+        for i in range(3):
+            feed(s, make_msgs(i))
+        assert s.wait_until_settled(20)
+        st = s.status()
+        assert st.keyframes == 3 and st.registered == 2 and st.counters["registration_failed"] == 1
+        assert Stamp(1, 123456789) not in {p.stamp for p in rec.poses}
+        assert "PnP failed" in st.last_rejection
+    finally:
+        s.stop(5)
+
+
+def test_views_mode_probe_not_visible_reported_not_a_keyframe():
+    s, rec, pipe = session()
+    try:
+        feed(s, make_msgs(1, mask_box=(10, 11, 10, 11)))  # 1 probe pixel of 3072
+        assert wait_for(lambda: s.status().counters["bad_input_probe_not_visible"] == 1)
+        assert s.wait_until_settled(10) and s.status().keyframes == 0
+    finally:
+        s.stop(5)
