@@ -302,6 +302,7 @@ class ProbeSession:
         self._last_problem_mono = 0.0
         self._last_rejection = ""
         self._counters: dict[str, int] = {
+            "camera_infos_received": 0,
             "frames_paired": 0,
             "dropped_unpaired": 0,
             "dropped_queue_full": 0,
@@ -345,6 +346,8 @@ class ProbeSession:
         self._handle(lambda now: self._pairer.add_mask(msg, now), now_ns)
 
     def offer_camera_info(self, msg: Any, now_ns: int | None = None) -> None:
+        with self._lock:
+            self._counters["camera_infos_received"] += 1
         self._handle(lambda now: self._pairer.add_camera_info(msg, now), now_ns)
 
     def poll(self, now_ns: int | None = None) -> None:

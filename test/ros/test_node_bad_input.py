@@ -14,24 +14,6 @@ import rosutil  # noqa: E402
 RSS_GROWTH_BOUND_MB = 1500.0  # pairing buffer (160 MiB) + queue (2 frames) + DDS/executor copies of 25 MB images
 
 
-@pytest.fixture
-def dds(ros_env, tmp_path, monkeypatch):
-    env = rosutil.loopback_env(ros_env, tmp_path)
-    for key in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE", "RMW_IMPLEMENTATION"):
-        monkeypatch.setenv(key, env[key])
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node("bad_input_test_listener", context=context)
-    from rclpy.executors import SingleThreadedExecutor
-
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    yield env, node, executor
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.try_shutdown(context=context)
-
-
 def test_bad_input_reported_node_survives_bounded_memory_sigint(dds, tmp_path):
     from diagnostic_msgs.msg import DiagnosticArray
 

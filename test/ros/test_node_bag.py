@@ -59,24 +59,6 @@ class Listener:
         return {kv.key: kv.value for kv in status.values}
 
 
-@pytest.fixture
-def dds(ros_env, tmp_path, monkeypatch):
-    env = rosutil.loopback_env(ros_env, tmp_path)
-    for key in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE", "RMW_IMPLEMENTATION"):
-        monkeypatch.setenv(key, env[key])
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node("probe_node_test_listener", context=context)
-    from rclpy.executors import SingleThreadedExecutor
-
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    yield env, node, executor
-    executor.shutdown()
-    node.destroy_node()
-    rclpy.try_shutdown(context=context)
-
-
 def _published_times(log_path) -> dict[tuple[str, str], float]:
     out = {}
     for line in log_path.read_text().splitlines():
@@ -103,7 +85,7 @@ def test_bag_through_node_poses_renders_accuracy_and_sigterm(dds, tmp_path):
         assert rosutil.spin_until(executor, lambda: listener.diags, 60), rosutil.tail(node_log)
         pub_log = tmp_path / "publisher.log"
         pub = rosutil.start(
-            rosutil.python_cmd(rosutil.FIXTURES / "bag_publisher.py", str(BAG), "--gap", "0.5", "--linger", "2", "--latched-info"),
+            rosutil.python_cmd(rosutil.FIXTURES / "bag_publisher.py", str(BAG), "--gap", "0.5", "--linger", "2"),
             env, pub_log,
         )
         truth = read_capture_bag(BAG)
