@@ -218,6 +218,14 @@ class SceneBranch:
         frac = min(max(step / max(c.total_steps, 1), 0.0), 1.0)
         return c.lr_start * (c.lr_end / c.lr_start) ** frac
 
+    def learning_rates(self, step: int) -> dict[str, float]:
+        """Learning rate per parameter-group name at `step` (grids decay x0.1, MLPs lr_start -> lr_end)."""
+        frac = min(max(step / max(self.config.total_steps, 1), 0.0), 1.0)
+        rates = {"scene_field": self.learning_rate(step)}
+        if isinstance(self.field, SceneGridField):
+            rates["scene_grid"] = self.config.grid.grid_lr * 0.1 ** frac
+        return rates
+
     def poses_trainable(self, step: int) -> bool:
         """True while poses are refined (first pose_fraction of training)."""
         return step < self.config.pose_fraction * self.config.total_steps

@@ -94,14 +94,17 @@ def train_scene(frames: Sequence[Frame], poses, config: SceneBranchConfig | None
                 log(f"{per_step * 1e3:.0f} ms/step -> {branch.config.total_steps} steps in {budget_s:.0f} s")
         if step >= branch.config.total_steps:
             break
+        if max_steps is None and time.perf_counter() - t0 > 1.15 * budget_s:
+            # The box got slower than the calibration said: honour the budget, say so.
+            if log:
+                log(f"budget reached at step {step}/{branch.config.total_steps}; stopping early")
+            break
         frac = step / max(branch.config.total_steps, 1)
         for g in opt.param_groups:
             if g["name"] == "poses":
                 g["lr"] = pose_lr * (pose_lr_end / pose_lr) ** min(frac / config.pose_fraction, 1.0)
-            elif g["name"] == "scene_grid":
-                g["lr"] = g.setdefault("initial_lr", g["lr"]) * (0.1 ** frac)
             else:
-                g["lr"] = branch.learning_rate(step)
+                g["lr"] = branch.learning_rates(step)[g["name"]]
         opt.zero_grad(set_to_none=True)
         losses = branch.loss(step)
         total = sum(losses.values())
