@@ -59,7 +59,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bags", nargs="*", type=Path, default=None)
     ap.add_argument("--max-steps", type=int, default=30)
-    ap.add_argument("--matcher", default=None, choices=["xfeat", "sift"])
+    ap.add_argument("--matcher", default=None, choices=["auto", "aliked", "xfeat", "sift"])
     ap.add_argument("--keyframes", type=int, default=0)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results_poses.json")
     args = ap.parse_args(argv)

@@ -5,7 +5,7 @@ set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 stamp=".venv/.poseprobe-env-stamp"
-want="$(cat requirements.txt constraints.txt setup.py | sha256sum | cut -d' ' -f1)"
+want="$(cat requirements.txt requirements-nodeps.txt constraints.txt setup.py | sha256sum | cut -d' ' -f1)"
 if [ -x .venv/bin/python ] && [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
   exit 0
 fi
@@ -14,9 +14,10 @@ echo "[setup] creating the environment in .venv (one time, a few minutes)"
 PY="${PYTHON:-python3}"
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade "pip>=23" >/dev/null 2>&1 || true
-# torch first and alone: its pin decides CPU build (local wheel here) vs CUDA build (PyPI elsewhere).
-.venv/bin/python -m pip install -q -c constraints.txt "$(grep -E '^torch==' requirements.txt)"
+# torch first, pinned: no other package may pull a different (multi-GB) build.
+.venv/bin/python -m pip install -q -c constraints.txt $(grep -E '^(torch|torchvision)==' requirements.txt)
 .venv/bin/python -m pip install -q -r requirements.txt -c constraints.txt
+.venv/bin/python -m pip install -q --no-deps -r requirements-nodeps.txt
 .venv/bin/python -m pip install -q --no-deps --no-build-isolation -e .
 echo "$want" > "$stamp"
 echo "[setup] done in $(( $(date +%s) - start )) s, $(du -sh .venv | cut -f1) in .venv"

@@ -11,6 +11,7 @@ from .init.mask_align import MaskAlignConfig
 from .init.matching import MatcherConfig
 from .init.pnp import PnPConfig
 from .init.registration import LiftConfig
+from .optim.bundle_adjust import BundleAdjustConfig
 
 INIT_MODES = ("pnp", "identity", "noisy_pnp")
 
@@ -48,7 +49,7 @@ class PipelineConfig:
     probe_size: float | tuple[float, float, float] | None = None
     """Probe dimensions in metres: a scalar is a cube's side, three values a box's sides. None: unknown,
     outputs are then in probe units (the initial cuboid's longest half side = 1)."""
-    matcher: MatcherConfig = field(default_factory=lambda: MatcherConfig(backend="xfeat", probe_crop_px=640))
+    matcher: MatcherConfig = field(default_factory=lambda: MatcherConfig(backend="auto", probe_crop_px=640))
     """Feature matching (probe region)."""
     mask_align: MaskAlignConfig = field(default_factory=MaskAlignConfig)
     """First-view mask alignment."""
@@ -58,6 +59,8 @@ class PipelineConfig:
     """Ray casting of matched pixels onto the probe."""
     probe: ProbeConfig = field(default_factory=ProbeConfig)
     """Template settings."""
+    bundle_adjust: BundleAdjustConfig = field(default_factory=BundleAdjustConfig)
+    """Incremental bundle adjustment of poses and probe surface points after each registration."""
     init_mode: str = "pnp"
     """Initial poses of later views: "pnp" (the method), "identity" (the previous view's pose) or
     "noisy_pnp" (PnP poses perturbed by init_noise), the paper's initial-pose ablation."""

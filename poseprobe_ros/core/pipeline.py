@@ -10,11 +10,12 @@ Not thread-safe by design: one worker thread owns a PoseProbePipeline.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Protocol
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from .config import PipelineConfig
 from .errors import RegistrationError
@@ -23,7 +24,8 @@ from .geometry.camera import camera_rays, pixel_grid, project, undistort_image, 
 from .init.geometric_refine import GeometricRefiner, PairMatches
 from .init.mask_align import align_first_view
 from .init.matching import Matcher, Matches
-from .init.registration import PosedView, register_view
+from .init.registration import PosedView, _sampson_px, essential_inliers, lift_pixels, register_view
+from .optim.bundle_adjust import bundle_adjust
 from .probe.mesh import extract_mesh
 from .probe.raycast import raycast_surface
 from .probe.template import CuboidTemplate
@@ -97,11 +99,15 @@ class PoseProbePipeline:
         self._branch: ObjectBranch | None = None
         self._branch_views: set[int] = set()
         self._times: dict[str, float] = {}
+        self._structure: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._scene_matches: dict[tuple[int, int], Matches] = {}  # full-image matches (undistorted)  # view -> (uv, probe points) from bundle adjustment
         self._rng = np.random.default_rng(self.config.seed)
         if getattr(self, "_matcher", None) is None:
             self._matcher = Matcher(self.config.matcher)
+            self._scene_matcher = Matcher(replace(self.config.matcher, probe_crop_px=0))
         else:
             self._matcher.forget()
+            self._scene_matcher.forget()
 
     def _tick(self, stage: str, t0: float) -> None:
         self._times[stage] = self._times.get(stage, 0.0) + time.perf_counter() - t0
@@ -154,6 +160,7 @@ class PoseProbePipeline:
             view.estimate = ViewEstimate(frame.stamp, False, None, str(exc), 0, 0.0)
         if view.estimate.registered:
             self._drop_refiner()
+            self._bundle_adjust()
         return view.estimate
 
     def _drop_refiner(self) -> None:
@@ -174,7 +181,74 @@ class PoseProbePipeline:
                 if est.registered:
                     v.estimate = est
                     self._drop_refiner()
+                    self._bundle_adjust()
         return self.estimates()
+
+    def _bundle_adjust(self) -> None:
+        """Incremental step: all registered poses and the probe's surface points by eq:geo-cons (optim/bundle_adjust.py).
+
+        Skipped for the identity / noisy initial-pose ablations, whose point is what refinement does from a bad start.
+        """
+        reg = self._registered()
+        if len(reg) < 2 or self.config.init_mode != "pnp":
+            return
+        t0 = time.perf_counter()
+        poses = {k: self._views[k].estimate.T_probe_camera for k in reg}
+        Ks = {k: self._views[k].K for k in reg}
+        scene = self._scene_pairs(reg, poses, Ks) if self.config.bundle_adjust.scene_matches else []
+        t0 = time.perf_counter()
+        res = bundle_adjust(poses, Ks, self.pair_matches(), float(np.linalg.norm(self.half_extents)),
+                            {k: float(np.linalg.norm(poses[k][:3, 3])) for k in reg}, self.config.bundle_adjust,
+                            scene_pairs=scene)
+        for k in reg:
+            self._views[k].estimate.T_probe_camera = res.poses[k]
+        self._structure = res.points
+        self._tick("bundle_adjust", t0)
+
+    def _scene_pairs(self, reg: list[int], poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray]) -> list[PairMatches]:
+        """Full-image matches between registered views that agree epipolarly with the current poses."""
+        out = []
+        for n, a in enumerate(reg):
+            for b in reg[n + 1:]:
+                if (a, b) not in self._scene_matches:
+                    va, vb = self._views[a], self._views[b]
+                    t0 = time.perf_counter()
+                    m = self._scene_matcher.match(a, va.frame.rgb, va.frame.mask, b, vb.frame.rgb, vb.frame.mask,
+                                                  region="scene")
+                    self._tick("matching", t0)
+                    self._scene_matches[(a, b)] = Matches(undistort_uv(m.uv_a, va.frame.camera),
+                                                          undistort_uv(m.uv_b, vb.frame.camera), m.confidence)
+                m = self._scene_matches[(a, b)]
+                if len(m) == 0:
+                    continue
+                # geometrically verified on their own (essential matrix), and roughly consistent with the
+                # probe's poses: repetitive scene textures produce self-consistent but wrong matches
+                ok = _sampson_px(poses[a], Ks[a], poses[b], Ks[b], m.uv_a, m.uv_b) < self.config.bundle_adjust.scene_epipolar_px
+                ok &= essential_inliers(m.uv_a, Ks[a], m.uv_b, Ks[b])
+                out.append(PairMatches(a, b, m.uv_a[ok], m.uv_b[ok], m.confidence[ok]))
+        return out
+
+    def _lift(self, index: int, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Surface points of pixels of a posed view: the bundle-adjusted probe points near each pixel
+        (median depth of those within lift_radius_px), else ray casting on the current SDF."""
+        v = self._views[index]
+        T = v.estimate.T_probe_camera
+        pts, hit = lift_pixels(self._sdf_fn(), T, v.K, uv, self._aabb(), self.config.lift)
+        known = self._structure.get(index)
+        if known is None or len(known[0]) == 0 or len(uv) == 0:
+            return pts, hit
+        suv, sX = known
+        z = ((sX - T[:3, 3]) @ T[:3, :3])[:, 2]  # depth of the known points in this camera
+        k = min(8, len(suv))
+        dist, idx = cKDTree(suv).query(uv, k=k, distance_upper_bound=self.config.lift.structure_radius_px)
+        dist, idx = dist.reshape(len(uv), k), idx.reshape(len(uv), k)
+        valid = np.isfinite(dist)
+        zz = np.where(valid, z[np.minimum(idx, len(z) - 1)], np.nan)
+        ok = valid.any(axis=1)
+        depth = np.nanmedian(np.where(ok[:, None], zz, 1.0), axis=1)
+        rays = np.c_[uv, np.ones(len(uv))] @ np.linalg.inv(v.K).T @ T[:3, :3].T
+        pts = np.where(ok[:, None], T[:3, 3] + depth[:, None] * rays, pts)
+        return pts, hit | ok
 
     def _register(self, index: int) -> ViewEstimate:
         view = self._views[index]
@@ -220,7 +294,7 @@ class PoseProbePipeline:
         t0 = time.perf_counter()
         reg = register_view(view.K, [PosedView(k, self._views[k].estimate.T_probe_camera, self._views[k].K) for k in posed],
                             matches, self._sdf_fn(), self._aabb(), float(np.linalg.norm(self.half_extents)),
-                            self.config.pnp, self.config.lift, seed=self.config.seed + index)
+                            self.config.pnp, self.config.lift, seed=self.config.seed + index, lift_fn=self._lift)
         self._tick("pnp", t0)
         if not reg.pnp.ok:
             raise RegistrationError(f"view {stamp}: {reg.pnp.reason} ({reg.n_matches} probe matches, "

@@ -20,6 +20,8 @@ from .matching import Matches
 from .pnp import PnPConfig, PnPResult, solve_pnp
 
 SdfFn = Callable[[torch.Tensor], torch.Tensor]
+LiftFn = Callable[[int, np.ndarray], tuple[np.ndarray, np.ndarray]]
+"""(posed view index, uv [N,2]) -> (surface points [N,3], hit [N] bool): lifting onto the current probe surface."""
 
 
 @dataclass
@@ -30,6 +32,8 @@ class LiftConfig:
     """Samples per ray (eq:find_t)."""
     n_secant: int = 2
     """Secant steps that shrink the sign-change bracket before the interpolation (0 = the paper's one step)."""
+    structure_radius_px: float = 12.0
+    """Pixels within which bundle-adjusted probe points of a posed view give a matched pixel its depth."""
 
 
 def lift_pixels(sdf_fn: SdfFn, T_probe_camera: np.ndarray, K: np.ndarray, uv: np.ndarray, aabb: np.ndarray,
@@ -71,7 +75,8 @@ class Registration:
 
 def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, Matches], sdf_fn: SdfFn,
                   aabb: np.ndarray, probe_radius: float, pnp_config: PnPConfig | None = None,
-                  lift_config: LiftConfig | None = None, seed: int = 0, use_relative_pose: bool = True) -> Registration:
+                  lift_config: LiftConfig | None = None, seed: int = 0, use_relative_pose: bool = True,
+                  lift_fn: LiftFn | None = None) -> Registration:
     """Pose of a new view from its matches with already posed views.
 
     Args:
@@ -80,7 +85,14 @@ def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, 
         matches: posed index -> Matches with uv_a in the posed view, uv_b in the new one (undistorted).
         sdf_fn, aabb: the probe's current SDF and its bounding box [2,3].
         probe_radius: L of eq:inter.
+        lift_fn: lifting onto the current surface (e.g. the bundle-adjusted probe points);
+            None: ray casting on sdf_fn.
     """
+    if lift_fn is None:
+        def lift_fn(index: int, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            v = next(p for p in posed if p.index == index)
+            return lift_pixels(sdf_fn, v.T_probe_camera, v.K, uv, aabb, lift_config)
+
     pts, uv, owner, local = [], [], [], []
     n_matches = 0
     for view in posed:
@@ -88,7 +100,7 @@ def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, 
         if m is None or len(m) == 0:
             continue
         n_matches += len(m)
-        p, hit = lift_pixels(sdf_fn, view.T_probe_camera, view.K, m.uv_a, aabb, lift_config)
+        p, hit = lift_fn(view.index, m.uv_a)
         pts.append(p[hit])
         uv.append(m.uv_b[hit])
         owner.append(np.full(int(hit.sum()), view.index))
@@ -100,18 +112,22 @@ def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, 
         pts_all, uv_all = np.zeros((0, 3)), np.zeros((0, 2))
         owner_all, local_all = np.zeros(0, int), np.zeros(0, int)
     res = solve_pnp(pts_all, uv_all, K_new, probe_radius, pnp_config, seed=seed)
-    if res.ok and use_relative_pose:
-        # A box-shape-independent alternative: epipolar geometry with the best-matched posed view,
-        # scaled by the probe. Kept when it explains more matches epipolarly than the PnP pose.
+    if use_relative_pose:
+        # A shape-independent alternative: epipolar geometry with the best-matched posed view, scaled
+        # by the probe. Kept when it explains more matches epipolarly than the PnP pose, or when PnP
+        # failed because the lifted points sit on a wrong shape (a can seen as a cuboid).
         best = max(posed, key=lambda v: len(matches.get(v.index, ())), default=None)
+        min_support = (pnp_config or PnPConfig()).min_inliers
         if best is not None and len(matches.get(best.index, ())) >= 12:
-            cand = relative_pose_candidate(best, matches[best.index], K_new, sdf_fn, aabb, lift_config)
+            cand = relative_pose_candidate(best, matches[best.index], K_new, lift_fn)
             if cand is not None:
-                n_pnp = epipolar_support(res.T_probe_camera, K_new, posed, matches)
                 n_rel = epipolar_support(cand, K_new, posed, matches)
-                if n_rel > n_pnp:
+                n_pnp = epipolar_support(res.T_probe_camera, K_new, posed, matches) if res.ok else 0
+                if n_rel > n_pnp and n_rel >= min_support:
+                    why = "" if res.ok else f"; PnP alone: {res.reason}"
+                    res.ok = True
                     res.T_probe_camera = cand
-                    res.reason = f"registered by relative pose ({n_rel} vs {n_pnp} epipolar inliers)"
+                    res.reason = f"registered by relative pose ({n_rel} vs {n_pnp} epipolar inliers{why})"
     if not res.ok and n_matches == 0:
         res.reason = "no probe matches with any registered view"
     per_view = {}
@@ -123,8 +139,9 @@ def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, 
         sel = owner_all == view.index
         flags[local_all[sel]] = res.inliers[sel]
         if res.ok and len(m):
-            # also keep matches that agree epipolarly with the accepted pose (shape-independent)
-            flags |= _sampson_px(view.T_probe_camera, view.K, res.T_probe_camera, K_new, m.uv_a, m.uv_b) < 1.5
+            # also keep matches verified by their own essential matrix: shape- and pose-independent, so the
+            # bundle adjustment is not fed only the matches that agree with a possibly biased first pose
+            flags |= essential_inliers(m.uv_a, view.K, m.uv_b, K_new)
         per_view[view.index] = flags
     return Registration(pnp=res, n_matches=n_matches, n_lifted=len(pts_all), per_view_inliers=per_view)
 
@@ -156,14 +173,26 @@ def epipolar_support(T_new: np.ndarray, K_new: np.ndarray, posed: list[PosedView
     return n
 
 
-def relative_pose_candidate(view: PosedView, m: Matches, K_new: np.ndarray, sdf_fn: SdfFn, aabb: np.ndarray,
-                            lift_config: LiftConfig | None = None, max_epipolar_px: float = 1.5) -> np.ndarray | None:
+def _poselib_camera(K: np.ndarray) -> dict:
+    return {"model": "PINHOLE", "width": 0, "height": 0, "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]}
+
+
+def essential_inliers(uv_a: np.ndarray, K_a: np.ndarray, uv_b: np.ndarray, K_b: np.ndarray,
+                      max_epipolar_px: float = 1.5) -> np.ndarray:
+    """[N] bool: matches consistent with the best essential matrix (poselib RANSAC)."""
+    if len(uv_a) < 8:
+        return np.zeros(len(uv_a), bool)
+    _, info = poselib.estimate_relative_pose(uv_a, uv_b, _poselib_camera(K_a), _poselib_camera(K_b),
+                                             {"max_epipolar_error": max_epipolar_px})
+    inl = np.asarray(info.get("inliers", []), bool)
+    return inl if len(inl) == len(uv_a) else np.zeros(len(uv_a), bool)
+
+
+def relative_pose_candidate(view: PosedView, m: Matches, K_new: np.ndarray, lift_fn: LiftFn,
+                            max_epipolar_px: float = 1.5) -> np.ndarray | None:
     """T_probe_camera of the new view from the essential matrix with one posed view, its baseline scaled
     so that triangulated depths match the probe surface (median ratio)."""
-    def cam(K):
-        return {"model": "PINHOLE", "width": 0, "height": 0, "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]}
-
-    pose, info = poselib.estimate_relative_pose(m.uv_a, m.uv_b, cam(view.K), cam(K_new),
+    pose, info = poselib.estimate_relative_pose(m.uv_a, m.uv_b, _poselib_camera(view.K), _poselib_camera(K_new),
                                                 {"max_epipolar_error": max_epipolar_px})
     inl = np.asarray(info.get("inliers", []), bool)
     if inl.sum() < 12:
@@ -173,7 +202,7 @@ def relative_pose_candidate(view: PosedView, m: Matches, K_new: np.ndarray, sdf_
     P_b = K_new @ np.c_[R, t]
     X = cv2.triangulatePoints(P_a, P_b, m.uv_a[inl].T, m.uv_b[inl].T)
     z_tri = X[2] / X[3]
-    pts, hit = lift_pixels(sdf_fn, view.T_probe_camera, view.K, m.uv_a[inl], aabb, lift_config)
+    pts, hit = lift_fn(view.index, m.uv_a[inl])
     z_probe = ((pts - view.T_probe_camera[:3, 3]) @ view.T_probe_camera[:3, :3])[:, 2]
     ok = hit & (z_tri > 0)
     if ok.sum() < 8:
