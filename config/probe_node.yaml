@@ -7,7 +7,7 @@ probe_node:
     device: "cpu"  # 'cpu' or 'cuda' (fixed at start-up)
     probe_frame: "probe"  # frame_id of poses and the probe mesh
     output_dir: "poseprobe_results"  # folder ~/save writes the results into
-    max_refine_steps: 300  # refinement steps after the latest keyframe; -1 = anytime, no end
+    max_refine_steps: 30  # refinement steps after the latest keyframe; -1 = anytime, no end
     refine_chunk_steps: 20  # steps per refinement chunk (poses re-published between)
     min_views_to_refine: 2  # registered keyframes before refinement starts
     queue_size: 2  # paired frames waiting for the worker (stream mode)

@@ -39,7 +39,7 @@ class ReplayOptions:
     """None: as fast as the worker takes frames (no drops); R > 0: R x the recorded rate, dropping like the node."""
     keyframe_mode: str = "auto"
     """'views', 'stream', or 'auto': views when the bag has at most max_keyframes images, else stream."""
-    max_refine_steps: int = 300
+    max_refine_steps: int = 30
     """Refinement steps after the last keyframe."""
     max_keyframes: int = 6
     """Keyframes kept at most."""

@@ -63,7 +63,7 @@ class SessionConfig:
     """Torch device of the pipeline: 'cpu' or 'cuda'."""
     probe_frame: str = "probe"
     """frame_id of published poses, renders' poses and the probe mesh (the probe's centre)."""
-    max_refine_steps: int = 300
+    max_refine_steps: int = 30
     """Refinement steps run after the latest keyframe arrived; 0 = none, -1 = keep refining (anytime)."""
     refine_chunk_steps: int = 20
     """Steps per refine() call; poses and renders are re-published between chunks."""

@@ -36,8 +36,8 @@ class RefineConfig:
 
     max_steps: int = 30
     """Refinement steps per `refine()` call when no max_steps is passed."""
-    geometric: GeometricRefineConfig = field(default_factory=GeometricRefineConfig)
-    """The geometric (eq:geo-cons) refinement of poses and cuboid."""
+    geometric: GeometricRefineConfig = field(default_factory=lambda: GeometricRefineConfig(fit_poses=False))
+    """The cuboid fit (eq:geo-cons on the template); poses come from the bundle adjustment (fit_poses=False)."""
 
 
 @dataclass

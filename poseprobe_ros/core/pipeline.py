@@ -100,6 +100,7 @@ class PoseProbePipeline:
         self._branch_views: set[int] = set()
         self._times: dict[str, float] = {}
         self._structure: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._adjusted_views: frozenset[int] = frozenset()  # registered views at the last bundle adjustment
         self._scene_matches: dict[tuple[int, int], Matches] = {}  # full-image matches (undistorted)  # view -> (uv, probe points) from bundle adjustment
         self._rng = np.random.default_rng(self.config.seed)
         if getattr(self, "_matcher", None) is None:
@@ -184,15 +185,15 @@ class PoseProbePipeline:
                     self._bundle_adjust()
         return self.estimates()
 
-    def _bundle_adjust(self) -> None:
+    def _bundle_adjust(self, force: bool = False) -> None:
         """Incremental step: all registered poses and the probe's surface points by eq:geo-cons (optim/bundle_adjust.py).
 
         Skipped for the identity / noisy initial-pose ablations, whose point is what refinement does from a bad start.
         """
         reg = self._registered()
-        if len(reg) < 2 or self.config.init_mode != "pnp":
+        if len(reg) < 2 or (self.config.init_mode != "pnp" and not force):
             return
-        t0 = time.perf_counter()
+        self._adjusted_views = frozenset(reg)
         poses = {k: self._views[k].estimate.T_probe_camera for k in reg}
         Ks = {k: self._views[k].K for k in reg}
         scene = self._scene_pairs(reg, poses, Ks) if self.config.bundle_adjust.scene_matches else []
@@ -339,11 +340,17 @@ class PoseProbePipeline:
 
     def refine(self, max_steps: int | None = None, should_stop: Callable[[], bool] | None = None,
                on_progress: Callable[[list[ViewEstimate], dict], None] | None = None) -> None:
-        """Anytime joint refinement of all registered poses (and the cuboid); callable repeatedly.
+        """Anytime refinement; callable repeatedly.
+
+        Bundle adjustment of every registered pose and the probe's surface points (when the view set
+        changed since the last one), then steps of the cuboid fit (the probe's proportions, used for
+        lifting and the mesh) and of the learned object branch when one was given.
 
         Checks should_stop() before every step; on_progress(estimates, losses) after every step.
         """
         steps = self.config.refine.max_steps if max_steps is None else int(max_steps)
+        if steps > 0 and frozenset(self._registered()) != self._adjusted_views:
+            self._bundle_adjust(force=True)  # e.g. the identity / noisy-PnP ablations start here
         if self._refiner is None:
             self._refiner = self._build_refiner()
         if self._refiner is None:

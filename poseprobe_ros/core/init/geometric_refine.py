@@ -37,6 +37,9 @@ class GeometricRefineConfig:
     (from step 5 on; earlier, a wrong cuboid makes correct matches look like outliers)."""
     fit_extents: bool = True
     """Learn the cuboid's proportions when its size is unknown."""
+    fit_poses: bool = True
+    """Move the poses as well (False: only the cuboid's proportions are fitted, the poses stay as the
+    bundle adjustment left them -- the cuboid is too crude a surface to pull poses towards)."""
     fix_first_view: bool = False
     """Keep the first view's pose fixed as well (the cuboid already fixes the gauge)."""
     dtype: str = "float64"
@@ -91,7 +94,10 @@ class GeometricRefiner:
         self.n_steps = 0
 
     def _new_optimizer(self) -> None:
-        params = [self.xi] + ([self.a] if self.a.requires_grad else [])
+        params = ([self.xi] if self.config.fit_poses else []) + ([self.a] if self.a.requires_grad else [])
+        if not params:
+            self.opt = None
+            return
         self.opt = torch.optim.LBFGS(params, lr=1.0, max_iter=self.config.lbfgs_iters, history_size=20,
                                      line_search_fn="strong_wolfe")
 
@@ -179,7 +185,7 @@ class GeometricRefiner:
 
     def step(self) -> dict[str, float]:
         """One L-BFGS round (lbfgs_iters iterations); returns the loss terms after it."""
-        if not self.pairs:
+        if not self.pairs or self.opt is None:
             return {"geo_dis": 0.0, "ray_dis": 0.0, "total": 0.0}
 
         def closure():
