@@ -15,7 +15,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from poseprobe_ros.bagio import read_capture_bag  # noqa: E402
 
-DEFAULT_BAG = "/work/shared/bags/dtu_scan37_6view.mcap"
+DEFAULT_BAG = str(Path(__file__).resolve().parents[2] / "shared" / "bags" / "dtu_scan37_6view.mcap")
 
 
 def main(argv: list[str] | None = None) -> int:

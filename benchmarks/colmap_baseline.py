@@ -86,7 +86,7 @@ def main(argv=None) -> int:
     ap.add_argument("--bags", nargs="*", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results_colmap.json")
     args = ap.parse_args(argv)
-    bags = args.bags or (sorted((ROOT / "bags").glob("*.mcap")) + sorted(Path("/work/shared/bags").glob("*.mcap")))
+    bags = args.bags or (sorted((ROOT / "bags").glob("*.mcap")) + sorted((ROOT.parent / "shared" / "bags").glob("*.mcap")))
     rows = []
     for p in bags:
         row = run_bag(p)

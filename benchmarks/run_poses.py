@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def default_bags() -> list[Path]:
-    return sorted((ROOT / "bags").glob("*.mcap")) + sorted(Path("/work/shared/bags").glob("*.mcap"))
+    return sorted((ROOT / "bags").glob("*.mcap")) + sorted((ROOT.parent / "shared" / "bags").glob("*.mcap"))
 
 
 def run_bag(path: Path, config: PipelineConfig, max_steps: int, keyframes: int) -> dict:

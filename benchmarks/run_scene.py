@@ -32,7 +32,7 @@ from poseprobe_ros.core.scene.branch import SceneBranchConfig  # noqa: E402
 from poseprobe_ros.core.scene.renders import RenderRequest, write_renders  # noqa: E402
 from poseprobe_ros.core.scene.train import downscale_frame, train_scene  # noqa: E402
 
-DEFAULT_BAGS = ["/work/shared/bags/dtu_scan37_3view.mcap", "/work/shared/bags/synth_box_3view.mcap"]
+DEFAULT_BAGS = [str(Path(__file__).resolve().parents[2] / "shared" / "bags" / b) for b in ("dtu_scan37_3view.mcap", "synth_box_3view.mcap")]
 
 
 def look_at_point(T_world_camera_list: list[np.ndarray]) -> np.ndarray:

@@ -3,28 +3,27 @@ from __future__ import annotations
 
 import os
 
+import sys
+
 import pytest
+
+from ros_guard import guarded_init, loopback_ros_env_problem
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 
-def loopback_ros_env_problem() -> str | None:
-    """Why rclpy must not start in this environment, or None if DDS stays on loopback."""
-    if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST":
-        return "ROS_AUTOMATIC_DISCOVERY_RANGE must be LOCALHOST (run the suite via scripts/test.sh)"
-    if not os.environ.get("ROS_DOMAIN_ID", "").isdigit():
-        return "ROS_DOMAIN_ID must be set to a number (run the suite via scripts/test.sh)"
-    return None
-
-
-def _guarded_init(real_init):
-    def init(*args, **kwargs):
-        problem = loopback_ros_env_problem()
-        if problem:
-            raise RuntimeError(f"refusing to start rclpy: {problem}")
-        return real_init(*args, **kwargs)
-
-    return init
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_call(item):
+    """Hypothesis needs subnormal floats; the torch code flushes them (MEASURED.md: 80x slower matmuls
+    otherwise), a process-wide switch. Lift it for the duration of each property test only."""
+    torch = sys.modules.get("torch")
+    if torch is None or not getattr(getattr(item, "obj", None), "is_hypothesis_test", False):
+        return (yield)
+    torch.set_flush_denormal(False)
+    try:
+        return (yield)
+    finally:
+        torch.set_flush_denormal(True)
 
 
 @pytest.fixture(autouse=True, scope="session")
@@ -36,7 +35,7 @@ def _refuse_rclpy_off_loopback():
         yield
         return
     real_init = rclpy.init
-    rclpy.init = _guarded_init(real_init)
+    rclpy.init = guarded_init(real_init)
     yield
     rclpy.init = real_init
 

@@ -1,6 +1,8 @@
 """replay_bag end to end on a shared bag (real pipeline, small budget), and one-line failures on bad bags."""
 from __future__ import annotations
 
+from shared_paths import SHARED_BAGS as SHARED_BAGS_DIR
+
 import json
 import os
 import subprocess
@@ -13,7 +15,7 @@ from poseprobe_ros.bagio import BagWriter, iter_decoded_messages, read_capture_b
 from poseprobe_ros.core.types import Stamp
 
 REPO = Path(__file__).resolve().parents[1]
-BAG = Path("/work/shared/bags/synth_box_3view.mcap")
+BAG = SHARED_BAGS_DIR / "synth_box_3view.mcap"
 if not BAG.exists():
     BAG = REPO / "bags" / "synth_can_3view.mcap"
 

@@ -1,6 +1,8 @@
 """BagWriter output is rosbag2-compatible MCAP: checked with mcap, mcap_ros2, rosbags and rclpy."""
 from __future__ import annotations
 
+from shared_paths import SHARED_BAGS as SHARED_BAGS_DIR
+
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +18,7 @@ from poseprobe_ros.bagio.schemas import concatenated_definition, type_hash
 from poseprobe_ros.core.errors import BagError, MessageConversionError
 from poseprobe_ros.core.types import CameraIntrinsics, Stamp
 
-SHARED_BAG = Path("/work/shared/bags/dtu_scan37_6view.mcap")
+SHARED_BAG = SHARED_BAGS_DIR / "dtu_scan37_6view.mcap"
 STAMP = Stamp(1_700_000_000, 987_654_321)
 CAMERA = CameraIntrinsics(K=np.array([[500.0, 0, 31.5], [0, 505.0, 23.5], [0, 0, 1]]), width=64, height=48, D=np.arange(5) * 0.01)
 

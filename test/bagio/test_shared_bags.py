@@ -1,6 +1,8 @@
 """The four development bags load: frames, K, non-empty masks, ground truth apart, eval views."""
 from __future__ import annotations
 
+from shared_paths import SHARED_BAGS as SHARED_BAGS_DIR
+
 from pathlib import Path
 
 import numpy as np
@@ -8,7 +10,7 @@ import pytest
 
 from poseprobe_ros.bagio import read_capture_bag
 
-BAGS = Path("/work/shared/bags")
+BAGS = SHARED_BAGS_DIR
 CASES = {"dtu_scan37_3view": (3, 6), "dtu_scan37_6view": (6, 6), "synth_box_3view": (3, 5), "synth_box_6view": (6, 5)}
 
 

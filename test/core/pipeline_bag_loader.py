@@ -1,6 +1,8 @@
 """Test helper: a capture bag as core types (H1's bagio reader when present, else a direct MCAP read)."""
 from __future__ import annotations
 
+from shared_paths import SHARED_BAGS as SHARED_BAGS_DIR
+
 from pathlib import Path
 
 import numpy as np
@@ -8,7 +10,7 @@ import numpy as np
 from poseprobe_ros.core.geometry.quaternion import pose_to_matrix
 from poseprobe_ros.core.types import CameraIntrinsics, CaptureBag, Frame, GroundTruth, Stamp
 
-SHARED_BAGS = Path("/work/shared/bags")
+SHARED_BAGS = SHARED_BAGS_DIR
 
 
 def _image(msg) -> np.ndarray:

@@ -1,6 +1,8 @@
 """Axis conventions (CV vs GL), frame names, QoS specs and default topic names."""
 from __future__ import annotations
 
+from shared_paths import SHARED_BAGS as SHARED_BAGS_DIR
+
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +12,7 @@ import yaml
 from msg_conventions import frames, qos, topics
 from poseprobe_ros.core.geometry.quaternion import pose_to_matrix
 
-SHARED_BAG = Path("/work/shared/bags/synth_box_3view.mcap")
+SHARED_BAG = SHARED_BAGS_DIR / "synth_box_3view.mcap"
 
 
 def test_convention_gl_camera_looks_down_minus_z():

@@ -1,6 +1,8 @@
 """Helpers for the node tests: loopback-only Fast DDS profile, child processes, steady-clock waits."""
 from __future__ import annotations
 
+from shared_paths import SHARED_BAGS as SHARED_BAGS_DIR
+
 import os
 import signal
 import subprocess
@@ -11,7 +13,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[2]
 PYTHON = str(REPO / ".venv" / "bin" / "python")
 FIXTURES = Path(__file__).resolve().parent / "fixtures"
-SHARED_BAGS = Path("/work/shared/bags")
+SHARED_BAGS = SHARED_BAGS_DIR
 
 # UDPv4 on 127.0.0.1 only, no shared memory: data arrives even where processes do not share /dev/shm.
 FASTDDS_UDP_LOOPBACK = """<?xml version="1.0" encoding="UTF-8" ?>

@@ -1,6 +1,8 @@
 """Shared fixtures of the scene-branch tests: a downscaled shared synthetic bag with ground-truth poses (tests only)."""
 from __future__ import annotations
 
+from shared_paths import SHARED_BAGS as SHARED_BAGS_DIR
+
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +19,7 @@ def _one_torch_thread():
     torch.set_num_threads(before)
 
 
-BAG = Path("/work/shared/bags/synth_box_3view.mcap")
+BAG = SHARED_BAGS_DIR / "synth_box_3view.mcap"
 
 
 @pytest.fixture(scope="session")
