@@ -163,13 +163,19 @@ def _sampson_px(T_probe_a, K_a, T_probe_b, K_b, uv_a, uv_b) -> np.ndarray:
 
 def epipolar_support(T_new: np.ndarray, K_new: np.ndarray, posed: list[PosedView], matches: dict[int, Matches],
                      px: float = 1.5) -> int:
-    """Matches with every posed view that are epipolar-consistent (< px) with a candidate pose."""
+    """Matches with every posed view that are epipolar-consistent (< px) with a candidate pose and
+    triangulate in front of both cameras (the cheirality check tells a pose from its twisted pair,
+    which has the same epipolar geometry)."""
+    from ..optim.bundle_adjust import triangulate_depths  # optim builds on init, not the reverse
+
     n = 0
     for v in posed:
         m = matches.get(v.index)
         if m is None or len(m) == 0:
             continue
-        n += int((_sampson_px(v.T_probe_camera, v.K, T_new, K_new, m.uv_a, m.uv_b) < px).sum())
+        ok = _sampson_px(v.T_probe_camera, v.K, T_new, K_new, m.uv_a, m.uv_b) < px
+        d_a, d_b = triangulate_depths(v.T_probe_camera, v.K, m.uv_a, T_new, K_new, m.uv_b, 0.0)
+        n += int((ok & np.isfinite(d_a) & np.isfinite(d_b)).sum())
     return n
 
 
