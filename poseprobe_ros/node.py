@@ -335,6 +335,11 @@ def main(args: list[str] | None = None) -> int:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        # SIGINT/SIGTERM shut the context down while the executor was building its wait set:
+        # the same clean stop, reported by rcl instead of as ExternalShutdownException
+        if rclpy.ok():
+            raise
     except PoseProbeError as exc:
         print(f"probe_node: {exc}", file=sys.stderr, flush=True)
         code = 2
