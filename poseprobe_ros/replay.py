@@ -216,6 +216,23 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def print_summary(out: Path) -> None:
+    """What the run found, from the results it wrote: one line per view, then the pose errors."""
+    import json
+
+    metrics = json.loads((out / "metrics.json").read_text())
+    print(f"{metrics.get('n_registered', '?')} of {metrics.get('n_views', '?')} views registered")
+    for view in metrics.get("views", []):
+        print(f"  {view.get('stamp', '?')}: {view.get('reason', '')}")
+    errors = metrics.get("pose_errors") or {}
+    for name in ("umeyama", "pair_anchored"):
+        e = errors.get(name)
+        if e:
+            print(f"  {name:13s} mean rotation error {e['mean_rot_deg']:.2f} deg, translation x100 {e['mean_trans_x100']:.2f}")
+    for line in (out / "poses_tum.txt").read_text().splitlines():
+        print(f"  pose (TUM) {line}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point `replay_bag`: 0 on success; on bad input one line on stderr and exit code 2."""
     args = build_parser().parse_args(argv)
@@ -233,6 +250,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except PoseProbeError as exc:
         print(f"replay_bag: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr, flush=True)
         return 2
+    print_summary(Path(out))
     print(f"replay_bag: results in {out}", file=sys.stderr, flush=True)
     return 0
 

@@ -164,7 +164,7 @@ class _Problem:
                                                                self.nrm):
             w = np.sqrt(np.clip(p.confidence[kp], 1e-3, None))[:, None]
             uv_i, uv_j = p.uv_i[kp], p.uv_j[kp]
-            d_x, d_y = np.exp(x[s0:e0]), np.exp(x[s1:e1])
+            d_x, d_y = np.exp(np.clip(x[s0:e0], -30, 30)), np.exp(np.clip(x[s1:e1], -30, 30))  # FD probes can overshoot
             X_x = T[p.i][:3, 3] + d_x[:, None] * (n_i @ T[p.i][:3, :3].T)
             X_y = T[p.j][:3, 3] + d_y[:, None] * (n_j @ T[p.j][:3, :3].T)
             proj_j, _ = _project(X_x, T[p.j], self.Ks[p.j])
