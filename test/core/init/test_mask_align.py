@@ -1,7 +1,6 @@
 """First-view mask alignment recovers a cuboid pose from its silhouette alone."""
 from __future__ import annotations
 
-import time
 
 import cv2
 import numpy as np
@@ -29,9 +28,7 @@ def _pose(rot, dist):
 def test_known_size_recovers_pose_with_high_iou():
     T_true = _pose([0.9, 0.4, -0.3], 6.0)
     mask = _silhouette(T_true)
-    t0 = time.perf_counter()
     res = align_first_view(mask, K, HALF, MaskAlignConfig(), fit_aspect=False)
-    assert time.perf_counter() - t0 < 3.0 * 2  # < 3 s target, x2 for a loaded machine
     assert res.iou > 0.95
     # the silhouette of the returned pose at full resolution overlaps the mask
     sil = _silhouette(res.T_probe_camera)

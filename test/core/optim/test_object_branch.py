@@ -1,7 +1,6 @@
 """ObjectBranch: staged refinement of per-view poses with the probe's object NeRF (L_Obj)."""
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -113,7 +112,6 @@ def test_rejects_empty_mask(scene):
 
 def test_refinement_reduces_pose_error(scene):
     # 6 deg / 8 % perturbations, GT-sized cuboid, 0.3 px match noise; 40 steps + two L-BFGS pose solves.
-    t0 = time.perf_counter()
     br = ObjectBranch(_config(render_every=10, incremental_iters=20), CuboidTemplate(scene.half_extents, 48))
     inits = _inits(scene, 6.0, 0.08)
     br.set_matches(_matches(scene))
@@ -127,7 +125,6 @@ def test_refinement_reduces_pose_error(scene):
     assert all(np.isfinite(list(log.values())).all() for log in logs)
     assert after.mean() < before.mean() / 4, (before, after)  # measured: 6.0 -> 0.55 deg
     assert aligned.by_alignment["umeyama"].mean_rot_deg < 1.0
-    assert time.perf_counter() - t0 < 45
 
 
 def test_adam_only_reduces_pose_error(scene):

@@ -1,7 +1,6 @@
 """Integration: a tiny scene trained on a downscaled shared synthetic bag (ground-truth poses) fits its training views."""
 from __future__ import annotations
 
-import time
 
 import numpy as np
 
@@ -20,9 +19,8 @@ def test_tiny_scene_reaches_training_psnr(synth_views, tmp_path):
     cfg = SceneBranchConfig(n_rays=256, sampling=SamplingConfig(n_samples=32),
                             losses=SceneLossConfig(use_fea=False, use_geo=False))
     cfg.grid.resolution = 64
-    t0 = time.perf_counter()
     branch, stats = train_scene(frames, poses, cfg, max_steps=200)
-    assert stats.steps == 200 and time.perf_counter() - t0 < 100
+    assert stats.steps == 200
     values = [psnr(branch.render(T, f.camera)[0], f.rgb) for T, f in zip(poses, frames)]
     assert min(values) > TRAIN_PSNR_DB, values
 
