@@ -55,18 +55,38 @@ def run_bag(path: Path, config: PipelineConfig, max_steps: int, keyframes: int) 
     return row
 
 
+def apply_override(config: PipelineConfig, item: str) -> None:
+    """SECTION.FIELD=VALUE onto config, VALUE parsed as JSON (numbers, true/false) or kept as a string."""
+    path, _, raw = item.partition("=")
+    *sections, name = path.split(".")
+    target = config
+    for sec in sections:
+        target = getattr(target, sec)
+    if not hasattr(target, name):
+        raise SystemExit(f"--set {item}: no field {path!r}")
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw
+    setattr(target, name, value)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bags", nargs="*", type=Path, default=None)
     ap.add_argument("--max-steps", type=int, default=30)
     ap.add_argument("--matcher", default=None, choices=["auto", "aliked", "xfeat", "sift"])
     ap.add_argument("--keyframes", type=int, default=0)
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                    help="override a PipelineConfig field, e.g. bundle_adjust.ray_weight=0 (repeatable)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results_poses.json")
     args = ap.parse_args(argv)
     torch.set_flush_denormal(True)
     config = PipelineConfig()
     if args.matcher:
         config.matcher.backend = args.matcher
+    for item in args.set:
+        apply_override(config, item)
     rows = []
     print(f"{'bag':28s} {'views':>5s} {'reg':>4s} {'rot_um':>7s} {'tr_um':>7s} {'rot_pa':>7s} {'tr_pa':>7s} {'first_s':>7s} {'final_s':>7s}")
     for path in args.bags or default_bags():
@@ -85,7 +105,7 @@ def main(argv=None) -> int:
               f"{f(row['final_pair_anchored_trans_x100'])} {row['first_pose_s']:7.1f} {row['final_pose_s']:7.1f}"
               f"   ({time.perf_counter() - t0:.0f} s)", flush=True)
     out = {"machine": platform.platform(), "threads": torch.get_num_threads(), "max_steps": args.max_steps,
-           "matcher": config.matcher.backend, "rows": rows}
+           "matcher": config.matcher.backend, "overrides": args.set, "rows": rows}
     args.out.write_text(json.dumps(out, indent=2) + "\n")
     return 0
 

@@ -29,8 +29,7 @@ from poseprobe_ros.core.geometry.quaternion import pose_to_matrix  # noqa: E402
 from poseprobe_ros.core.novel_view_eval import (  # noqa: E402
     NovelViewEvalConfig, align_training_poses, evaluate_novel_views, identity_sim3, probe_from_world)
 from poseprobe_ros.core.scene.branch import SceneBranchConfig  # noqa: E402
-from poseprobe_ros.core.scene.renders import RenderRequest, write_renders  # noqa: E402
-from poseprobe_ros.core.scene.train import downscale_frame, train_scene  # noqa: E402
+from poseprobe_ros.core.scene.stage import SceneStageConfig, run_scene_stage  # noqa: E402
 
 DEFAULT_BAGS = [str(Path(__file__).resolve().parents[2] / "shared" / "bags" / b) for b in ("dtu_scan37_3view.mcap", "synth_box_3view.mcap")]
 
@@ -58,25 +57,10 @@ def read_tum(path: Path) -> dict[str, np.ndarray]:
     return poses
 
 
-def scene_matches(frames) -> tuple[list, str]:
-    """Full-image matches for L_GeoSce from core/init/matching.py, or none with the reason."""
-    try:
-        from poseprobe_ros.core.init.matching import Matcher
-    except ImportError as exc:
-        return [], f"no matcher available ({exc}); L_GeoSce inactive"
-    matcher = Matcher()
-    out = []
-    for a in range(len(frames)):
-        for b in range(a + 1, len(frames)):
-            fa, fb = frames[a], frames[b]
-            out.append((a, b, matcher.match(a, fa.rgb, fa.mask, b, fb.rgb, fb.mask, region="scene")))
-    return out, f"{sum(len(m[2].uv_a) for m in out)} scene matches over {len(out)} pairs"
-
-
 def run_bag(bag_path: str, budget_s: float, downscale: int, poses_tum: Path | None, out_root: Path,
             eval_cfg: NovelViewEvalConfig, config: SceneBranchConfig, log) -> dict:
     bag = read_capture_bag(bag_path)
-    frames = [downscale_frame(f, downscale) for f in bag.frames]
+    frames = bag.frames
     gt = bag.ground_truth
     gt_train = [gt.T_world_camera[f.stamp] for f in frames]
     if poses_tum is None:
@@ -91,48 +75,30 @@ def run_bag(bag_path: str, budget_s: float, downscale: int, poses_tum: Path | No
         poses = [est[f.stamp.to_tum()] for f in frames]
         sim3 = align_training_poses(poses, gt_train)
         pose_source = f"estimated poses from {poses_tum}"
-    matches, match_note = scene_matches(frames)
-    log(f"{Path(bag_path).name}: {len(frames)} views {frames[0].camera.width}x{frames[0].camera.height}, "
-        f"{pose_source}; {match_note}")
-    branch, stats = train_scene(frames, poses, config, budget_s=budget_s, matches=matches, log=log)
-    eval_views = gt.eval_views
-    if downscale > 1:
-        from dataclasses import replace
-
-        from poseprobe_ros.core.types import Frame
-        eval_views = []
-        for ev in gt.eval_views:
-            f = downscale_frame(Frame(ev.stamp, ev.rgb, np.zeros(ev.rgb.shape[:2], bool), ev.camera), downscale)
-            eval_views.append(replace(ev, rgb=f.rgb, camera=f.camera))
-    metrics, held_out = evaluate_novel_views(branch, eval_views, sim3, eval_cfg)
-    train_psnr = []
-    from poseprobe_ros.core.scene.metrics import psnr
-    keyframes = []
-    for i, f in enumerate(frames):
-        rgb, _ = branch.render(poses[i], f.camera)
-        train_psnr.append(psnr(rgb, f.rgb))
-        keyframes.append(RenderRequest(f"keyframe_{i:02d}_{f.stamp.to_tum()}", poses[i], f.camera, f.rgb))
-    write_renders(out_root / Path(bag_path).stem, branch, keyframes, held_out)
+    log(f"{Path(bag_path).name}: {pose_source}")
+    stage_cfg = SceneStageConfig(budget_s=budget_s, downscale=downscale, branch=config, evaluation=eval_cfg)
+    metrics, _ = run_scene_stage(bag.frames, poses, out_root / Path(bag_path).stem, stage_cfg, ground_truth=gt,
+                                 sim3=sim3, log=log)
     return {
         "bag": Path(bag_path).name,
         "pose_source": pose_source,
-        "matches": match_note,
-        "resolution": [frames[0].camera.width, frames[0].camera.height],
+        "matches": metrics["matches"],
+        "resolution": metrics["resolution"],
         "n_train_views": len(frames),
-        "n_eval_views": len(eval_views),
+        "n_eval_views": len(gt.eval_views),
         "budget_s": budget_s,
-        "train_wall_s": stats.wall_s,
-        "train_steps": stats.steps,
-        "ms_per_step": stats.step_s * 1e3,
+        "train_wall_s": metrics["train_wall_s"],
+        "train_steps": metrics["train_steps"],
+        "ms_per_step": metrics["ms_per_step"],
         "config": {"n_rays": config.n_rays, "n_samples": config.sampling.n_samples,
                    "representation": config.representation,
                    "mlp": f"{config.field.depth}x{config.field.width}", "grid_resolution": config.grid.resolution,
                    "c2f": [config.field.c2f_start, config.field.c2f_end],
                    "losses": {"geo": config.losses.use_geo, "fea": config.losses.use_fea,
-                              "dist": config.losses.use_dist}, "total_steps": stats.steps},
-        "final_losses": stats.final_losses,
-        "train_view_psnr": train_psnr,
-        "novel_view": metrics,
+                              "dist": config.losses.use_dist}, "total_steps": metrics["train_steps"]},
+        "final_losses": metrics["final_losses"],
+        "train_view_psnr": metrics["train_view_psnr"],
+        "novel_view": metrics["novel_view"],
     }
 
 

@@ -49,6 +49,12 @@ class ReplayOptions:
     """renders/ at this fraction of each view's resolution."""
     progress: bool = True
     """tqdm progress bars on the terminal."""
+    scene_budget_s: float = 0.0
+    """> 0: after the poses, train the scene branch for this many seconds on the registered keyframes;
+    renders/ then holds the scene model's renders and metrics.json a "scene" section (PSNR/SSIM on
+    held-out views when the bag has them). 0: probe renders only."""
+    scene_downscale: int = 1
+    """The scene stage trains and renders at 1/N of the keyframes' resolution."""
 
 
 class _BagSink:
@@ -140,9 +146,35 @@ def replay(bag_path: str | os.PathLike, out_dir: str | os.PathLike, options: Rep
                 raise RegistrationError(f"{bag_path}: no keyframe could be registered ({why})")
             ground_truth = read_capture_bag(bag_path, topics).ground_truth  # only now, only for evaluation
             session.request_save(out, ground_truth=ground_truth).result()
+            keyframes = session.registered_keyframes()
         finally:
             session.stop(60.0)
+    if options.scene_budget_s > 0:
+        _scene_stage(out, keyframes, ground_truth, options)
     return out
+
+
+def _scene_stage(out: Path, keyframes, ground_truth, options: ReplayOptions) -> None:
+    """Scene branch on the estimated poses: renders/ replaced by its renders, metrics.json gains "scene"."""
+    import json
+
+    from poseprobe_ros.core.scene.stage import SceneStageConfig, run_scene_stage
+    from poseprobe_ros.results import write_metrics
+
+    if len(keyframes) < 2:
+        raise RegistrationError(f"scene stage: needs at least 2 registered keyframes, have {len(keyframes)}")
+    cfg = SceneStageConfig(budget_s=options.scene_budget_s, downscale=options.scene_downscale, device=options.device)
+    lines: list[str] = []
+    metrics, _ = run_scene_stage([f for f, _ in keyframes], [T for _, T in keyframes], out, cfg,
+                                 ground_truth=ground_truth, log=lines.append)
+    metrics["log"] = lines
+    path = out / "metrics.json"
+    data = json.loads(path.read_text())
+    data["scene"] = metrics
+    data.setdefault("stage_times_s", {})["scene"] = metrics["wall_s"]
+    from poseprobe_ros.results import _jsonable
+
+    write_metrics(path, _jsonable(data))
 
 
 def _input_error(problem: InputProblem) -> PoseProbeError:
@@ -212,6 +244,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-keyframes", type=int, default=ReplayOptions.max_keyframes)
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     p.add_argument("--render-scale", type=float, default=1.0, help="renders/ resolution / view resolution")
+    p.add_argument("--scene-budget-s", type=float, default=0.0,
+                   help="train the scene model this many seconds after the poses (0: off); renders/ then come from it")
+    p.add_argument("--scene-downscale", type=int, default=1, help="scene model resolution = keyframes' / N")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
@@ -231,6 +266,17 @@ def print_summary(out: Path) -> None:
             print(f"  {name:13s} mean rotation error {e['mean_rot_deg']:.2f} deg, translation x100 {e['mean_trans_x100']:.2f}")
     for line in (out / "poses_tum.txt").read_text().splitlines():
         print(f"  pose (TUM) {line}")
+    scene = metrics.get("scene")
+    if scene:
+        nv = scene.get("novel_view")
+        print(f"  scene model: {scene['train_steps']} steps in {scene['train_wall_s']:.0f} s, keyframe PSNR "
+              + ", ".join(f"{p:.1f}" for p in scene["train_view_psnr"]))
+        if nv:
+            a, b = nv["without_refinement"], nv["with_refinement"]
+            print(f"  held-out views: PSNR {a['psnr']:.2f} / {b['psnr']:.2f}, SSIM {a['ssim']:.3f} / {b['ssim']:.3f}"
+                  " (without / with test-time pose refinement)")
+        else:
+            print(f"  held-out views: none scored ({scene.get('novel_view_reason')})")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -244,6 +290,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         device=args.device,
         render_scale=args.render_scale,
         progress=not args.no_progress,
+        scene_budget_s=args.scene_budget_s,
+        scene_downscale=args.scene_downscale,
     )
     try:
         out = replay(args.bag, args.out, options)

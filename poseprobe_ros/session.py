@@ -859,6 +859,11 @@ class ProbeSession:
         """The keyframes' input frames, in order (worker-owned; read after the worker settled)."""
         return [k.frame for k in self._keyframes]
 
+    def registered_keyframes(self) -> list[tuple[Frame, np.ndarray]]:
+        """(frame, T_probe_camera) of every registered keyframe, in order (read after the worker settled)."""
+        return [(k.frame, np.asarray(k.estimate.T_probe_camera, dtype=np.float64)) for k in self._keyframes
+                if k.estimate is not None and k.estimate.registered]
+
     def _save(self, directory: Path, ground_truth: Any) -> Path:
         """results.py's poses_tum.txt / metrics.json / probe_mesh.ply, then renders/ (swapped in whole)."""
         from poseprobe_ros import results as results_io

@@ -25,6 +25,7 @@ from .init.geometric_refine import GeometricRefiner, PairMatches
 from .init.mask_align import align_first_view
 from .init.matching import Matcher, Matches
 from .init.registration import PosedView, _sampson_px, essential_inliers, lift_pixels, register_view
+from .init.silhouette import Silhouette, silhouette_outline, tangency_error_deg
 from .optim.bundle_adjust import bundle_adjust
 from .probe.mesh import extract_mesh
 from .probe.raycast import raycast_surface
@@ -73,6 +74,7 @@ class _View:
     K: np.ndarray
     estimate: ViewEstimate
     matches: dict[int, Matches] = field(default_factory=dict)  # registered index -> inlier matches (a=that view)
+    silhouette: Silhouette | None = None  # outline of the undistorted mask (epipolar tangency)
 
 
 class PoseProbePipeline:
@@ -99,9 +101,9 @@ class PoseProbePipeline:
         self._branch: ObjectBranch | None = None
         self._branch_views: set[int] = set()
         self._times: dict[str, float] = {}
-        self._structure: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._structure: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # view -> (uv, probe points) from bundle adjustment
         self._adjusted_views: frozenset[int] = frozenset()  # registered views at the last bundle adjustment
-        self._scene_matches: dict[tuple[int, int], Matches] = {}  # full-image matches (undistorted)  # view -> (uv, probe points) from bundle adjustment
+        self._scene_matches: dict[tuple[int, int], Matches] = {}  # full-image matches (undistorted)
         self._rng = np.random.default_rng(self.config.seed)
         if getattr(self, "_matcher", None) is None:
             self._matcher = Matcher(self.config.matcher)
@@ -154,6 +156,7 @@ class PoseProbePipeline:
         mask = undistort_image(np.asarray(frame.mask, dtype=bool), cam, nearest=True)
         view = _View(frame=frame, mask=mask, K=np.asarray(cam.K, dtype=np.float64),
                      estimate=ViewEstimate(frame.stamp, False, None, "not processed", 0, 0.0))
+        view.silhouette = silhouette_outline(mask, view.K) if mask.any() else None
         self._views.append(view)
         try:
             view.estimate = self._register(index)
@@ -199,8 +202,8 @@ class PoseProbePipeline:
         scene = self._scene_pairs(reg, poses, Ks) if self.config.bundle_adjust.scene_matches else []
         t0 = time.perf_counter()
         res = bundle_adjust(poses, Ks, self.pair_matches(), float(np.linalg.norm(self.half_extents)),
-                            {k: float(np.linalg.norm(poses[k][:3, 3])) for k in reg}, self.config.bundle_adjust,
-                            scene_pairs=scene)
+                            self.config.bundle_adjust, scene_pairs=scene,
+                            silhouettes={k: self._views[k].silhouette for k in reg})
         for k in reg:
             self._views[k].estimate.T_probe_camera = res.poses[k]
         self._structure = res.points
@@ -295,7 +298,8 @@ class PoseProbePipeline:
         t0 = time.perf_counter()
         reg = register_view(view.K, [PosedView(k, self._views[k].estimate.T_probe_camera, self._views[k].K) for k in posed],
                             matches, self._sdf_fn(), self._aabb(), float(np.linalg.norm(self.half_extents)),
-                            self.config.pnp, self.config.lift, seed=self.config.seed + index, lift_fn=self._lift)
+                            self.config.pnp, self.config.lift, seed=self.config.seed + index, lift_fn=self._lift,
+                            silhouettes={k: self._views[k].silhouette for k in posed}, new_silhouette=view.silhouette)
         self._tick("pnp", t0)
         if not reg.pnp.ok:
             raise RegistrationError(f"view {stamp}: {reg.pnp.reason} ({reg.n_matches} probe matches, "

@@ -32,6 +32,10 @@ class PnPConfig:
     """Inlier fraction below this: rejected (mostly wrong matches)."""
     max_median_px: float = 3.0
     """Median inlier reprojection error above this: rejected."""
+    max_tangency_deg: float = 3.0
+    """A pose whose silhouette epipolar tangency (init/silhouette.py) with a posed view is off by more
+    than this is rejected: measured, right poses are within 1 deg before the bundle adjustment, poses
+    from self-consistent wrong matches 8-13 deg off."""
 
 
 @dataclass

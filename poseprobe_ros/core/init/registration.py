@@ -18,6 +18,7 @@ from ..geometry.camera import camera_rays
 from ..probe.raycast import raycast_surface
 from .matching import Matches
 from .pnp import PnPConfig, PnPResult, solve_pnp
+from .silhouette import Silhouette, tangency_error_deg
 
 SdfFn = Callable[[torch.Tensor], torch.Tensor]
 LiftFn = Callable[[int, np.ndarray], tuple[np.ndarray, np.ndarray]]
@@ -76,7 +77,8 @@ class Registration:
 def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, Matches], sdf_fn: SdfFn,
                   aabb: np.ndarray, probe_radius: float, pnp_config: PnPConfig | None = None,
                   lift_config: LiftConfig | None = None, seed: int = 0, use_relative_pose: bool = True,
-                  lift_fn: LiftFn | None = None) -> Registration:
+                  lift_fn: LiftFn | None = None, silhouettes: dict[int, Silhouette] | None = None,
+                  new_silhouette: Silhouette | None = None) -> Registration:
     """Pose of a new view from its matches with already posed views.
 
     Args:
@@ -87,7 +89,18 @@ def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, 
         probe_radius: L of eq:inter.
         lift_fn: lifting onto the current surface (e.g. the bundle-adjusted probe points);
             None: ray casting on sdf_fn.
+        silhouettes, new_silhouette: probe outlines of the posed views and of the new one; candidate
+            poses whose epipolar tangency with them is off by more than max_tangency_deg are refused.
     """
+    cfg = pnp_config or PnPConfig()
+
+    def tangency_deg(T: np.ndarray) -> float:
+        if new_silhouette is None or not silhouettes:
+            return 0.0
+        errs = [tangency_error_deg(v.T_probe_camera, silhouettes[v.index], T, new_silhouette)
+                for v in posed if silhouettes.get(v.index) is not None]
+        return max(errs, default=0.0)
+
     if lift_fn is None:
         def lift_fn(index: int, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             v = next(p for p in posed if p.index == index)
@@ -112,22 +125,30 @@ def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, 
         pts_all, uv_all = np.zeros((0, 3)), np.zeros((0, 2))
         owner_all, local_all = np.zeros(0, int), np.zeros(0, int)
     res = solve_pnp(pts_all, uv_all, K_new, probe_radius, pnp_config, seed=seed)
+    pnp_tangency = tangency_deg(res.T_probe_camera) if res.ok else 0.0
+    pnp_consistent = res.ok and pnp_tangency <= cfg.max_tangency_deg
     if use_relative_pose:
         # A shape-independent alternative: epipolar geometry with the best-matched posed view, scaled
         # by the probe. Kept when it explains more matches epipolarly than the PnP pose, or when PnP
         # failed because the lifted points sit on a wrong shape (a can seen as a cuboid).
         best = max(posed, key=lambda v: len(matches.get(v.index, ())), default=None)
-        min_support = (pnp_config or PnPConfig()).min_inliers
+        min_support = cfg.min_inliers
         if best is not None and len(matches.get(best.index, ())) >= 12:
             cand = relative_pose_candidate(best, matches[best.index], K_new, lift_fn)
-            if cand is not None:
+            if cand is not None and tangency_deg(cand) <= cfg.max_tangency_deg:
                 n_rel = epipolar_support(cand, K_new, posed, matches)
-                n_pnp = epipolar_support(res.T_probe_camera, K_new, posed, matches) if res.ok else 0
+                n_pnp = epipolar_support(res.T_probe_camera, K_new, posed, matches) if pnp_consistent else 0
                 if n_rel > n_pnp and n_rel >= min_support:
-                    why = "" if res.ok else f"; PnP alone: {res.reason}"
-                    res.ok = True
+                    why = "" if pnp_consistent else f"; PnP alone: {res.reason}"
+                    if res.ok and not pnp_consistent:
+                        why = f"; PnP pose off the silhouettes by {pnp_tangency:.1f} deg"
+                    res.ok = pnp_consistent = True
                     res.T_probe_camera = cand
                     res.reason = f"registered by relative pose ({n_rel} vs {n_pnp} epipolar inliers{why})"
+    if res.ok and not pnp_consistent:
+        res.ok = False
+        res.reason = (f"pose inconsistent with the probe's silhouettes (epipolar tangency off by "
+                      f"{pnp_tangency:.1f} deg > {cfg.max_tangency_deg} deg): wrong matches?")
     if not res.ok and n_matches == 0:
         res.reason = "no probe matches with any registered view"
     per_view = {}

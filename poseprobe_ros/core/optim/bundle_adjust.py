@@ -1,12 +1,16 @@
-"""Probe-anchored bundle adjustment: the two-way projection distance D(x, y) (eq:geo-dis) and the ray-to-probe hinge (eq:inter), eq:geo-cons.
+"""Probe-anchored bundle adjustment: the two-way projection distance D(x, y) (eq:geo-dis), the ray-to-probe hinge (eq:inter) and a shared probe surface, eq:geo-cons.
 
-Why this exists: eq:geo-dis lifts x onto the probe surface S(P_i, x) and projects it into
-view j. While the probe is still the initial cuboid, the lifted point sits at the cuboid's
-depth, not the object's, and every pose absorbs that shape error. Here the surface point of
-each match end is its own unknown -- a depth along the ray of x (resp. y) -- initialised by
-triangulation or by ray casting on the current SDF. Minimising D over poses and those depths
-is the same objective with a surface free enough to be right, solved by sparse Gauss-Newton
-(scipy least_squares, Huber rho). The object branch then fits its SDF to these points.
+Why this form: eq:geo-dis lifts x onto the probe surface S(P_i, x) and projects it into view j.
+While the probe is still the initial cuboid, the lifted point sits at the cuboid's depth, not the
+object's, and every pose absorbs that shape error. Here each match's point is the triangulation of
+its two rays under the current poses, and D(x, y) is that point's two-way reprojection error: the
+same objective with a surface free enough to be right. The unknowns are only the poses (6 per
+view), so a dense Gauss-Newton (scipy least_squares, Huber rho) converges in well under a second.
+An earlier version kept one free depth per match end (thousands of unknowns, sparse solver): from
+the PnP start it barely moved (synth_box_3view: 4.8 deg relative-rotation error kept; this form
+reaches the data's optimum, 1.5 deg, the same from the start or from the ground truth). A shared
+superquadric surface term was tried as well and made poses worse on every bag (its rounded edges
+bias the points; benchmarks in BENCHMARKS.md).
 
 Convention:
     * Poses are T_probe_camera (OpenCV optical axes), refined as T = T_init @ se3_exp(xi),
@@ -14,7 +18,7 @@ Convention:
     * Gauge: the first view's pose is held fixed (it fixes the probe frame's orientation and
       origin); the scale is held by a prior on the distance between the first two cameras, which
       comes from the probe (mask alignment + PnP; metric when the probe size is given). A prior on
-      a single pose keeps the Jacobian's columns groupable (finite differences stay cheap).
+      a single pose keeps the problem small.
     * Residuals are in pixels; the hinge is converted to pixels by f / distance.
 """
 from __future__ import annotations
@@ -23,9 +27,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.sparse import coo_matrix
 
 from ..init.geometric_refine import PairMatches
+from ..init.silhouette import Silhouette, tangency_residuals
 
 
 @dataclass
@@ -42,15 +46,19 @@ class BundleAdjustConfig:
     """After a solve, match ends whose projection distance exceeds max(outlier_px, 3 x median) are dropped."""
     rounds: int = 3
     """Solve / drop-outliers rounds."""
-    max_nfev: int = 50
-    """Function evaluations per solve (each Jacobian is one per free pose parameter plus two)."""
+    max_nfev: int = 100
+    """Jacobian evaluations per solve."""
     scene_matches: bool = True
     """Also use full-image matches (the scene branch's L_GeoSce): they see far more of the field of view
     than the probe and break the rotation/translation ambiguity of a small object."""
     scene_epipolar_px: float = 8.0
     """Full-image matches must agree with the current (probe-based) poses within this Sampson distance."""
     min_parallax_deg: float = 1.0
-    """Triangulated initial depths need at least this ray angle; otherwise the fallback depth is used."""
+    """Full-image matches whose rays meet at a smaller angle (at the start) are left out."""
+    silhouette_weight: float = 10.0
+    """Weight of the silhouettes' epipolar tangency (init/silhouette.py) for every pair of views, matched
+    or not: 2 residuals a pair, f x angle difference (pixels). Why this large: two residuals stand
+    against hundreds of matches, and they carry what the matches of a small object lack."""
 
 
 @dataclass
@@ -123,18 +131,29 @@ def triangulate_depths(T_i: np.ndarray, K_i: np.ndarray, uv_i: np.ndarray, T_j: 
     return np.where(ok, a, np.nan), np.where(ok, b, np.nan)
 
 
-class _Problem:
-    """Parameter packing and residuals of one bundle adjustment."""
+def triangulate_midpoints(T_i: np.ndarray, K_i: np.ndarray, uv_i: np.ndarray, T_j: np.ndarray, K_j: np.ndarray,
+                          uv_j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Midpoints [N,3] (probe frame) of the closest points of each match's two rays, and [N] bool
+    where both depths are positive (NaN-free otherwise: the points there are meaningless)."""
+    d_i, d_j = triangulate_depths(T_i, K_i, uv_i, T_j, K_j, uv_j, 0.0)
+    ok = np.isfinite(d_i) & np.isfinite(d_j)
+    X_i = T_i[:3, 3] + np.where(ok, d_i, 1.0)[:, None] * _rays(T_i, K_i, uv_i)
+    X_j = T_j[:3, 3] + np.where(ok, d_j, 1.0)[:, None] * _rays(T_j, K_j, uv_j)
+    return 0.5 * (X_i + X_j), ok
 
-    def __init__(self, poses, Ks, pairs, keep, radius, gauge, cfg, on_probe):
-        self.on_probe = on_probe
-        self.poses0 = poses
-        self.Ks = Ks
-        self.pairs = pairs
-        self.keep = keep
+
+class _Problem:
+    """Parameter packing (se(3) deltas of the free poses) and residuals."""
+
+    def __init__(self, poses, Ks, pairs, keep, on_probe, radius, gauge, cfg, silhouettes=None):
+        self.poses0, self.Ks, self.cfg = poses, Ks, cfg
+        self.pairs = [_Kept(p, kp, probe) for p, kp, probe in zip(pairs, keep, on_probe)]
         self.radius = radius
         self.gauge = gauge
-        self.cfg = cfg
+        sil = silhouettes or {}
+        views = [k for k in sorted(poses) if sil.get(k) is not None]
+        self.sil_pairs = ([(a, b, sil[a], sil[b]) for n, a in enumerate(views) for b in views[n + 1:]]
+                          if cfg.silhouette_weight > 0 else [])
         self.free = [k for k in sorted(poses) if k != gauge]
         # scale gauge: the distance between the first two cameras stays as initialised (from the probe)
         self.scale_view = self.free[0] if self.free else None
@@ -142,14 +161,7 @@ class _Problem:
                           if self.scale_view is not None else 1.0)
         self.col = {k: 6 * n for n, k in enumerate(self.free)}
         self.n_pose = 6 * len(self.free)
-        self.depth_slices = []
-        self.nrm = [(_normalised(Ks[p.i], p.uv_i[kp]), _normalised(Ks[p.j], p.uv_j[kp])) for p, kp in zip(pairs, keep)]
-        off = self.n_pose
-        for p, kp in zip(pairs, keep):
-            n = int(kp.sum())
-            self.depth_slices.append((off, off + n, off + n, off + 2 * n))
-            off += 2 * n
-        self.n_params = off
+        self.n_params = self.n_pose
 
     def pose(self, x: np.ndarray, k: int) -> np.ndarray:
         if k == self.gauge:
@@ -160,28 +172,29 @@ class _Problem:
     def residuals(self, x: np.ndarray) -> np.ndarray:
         T = {k: self.pose(x, k) for k in self.poses0}
         out = []
-        for p, kp, (s0, e0, s1, e1), probe, (n_i, n_j) in zip(self.pairs, self.keep, self.depth_slices, self.on_probe,
-                                                               self.nrm):
-            w = np.sqrt(np.clip(p.confidence[kp], 1e-3, None))[:, None]
-            uv_i, uv_j = p.uv_i[kp], p.uv_j[kp]
-            d_x, d_y = np.exp(np.clip(x[s0:e0], -30, 30)), np.exp(np.clip(x[s1:e1], -30, 30))  # FD probes can overshoot
-            X_x = T[p.i][:3, 3] + d_x[:, None] * (n_i @ T[p.i][:3, :3].T)
-            X_y = T[p.j][:3, 3] + d_y[:, None] * (n_j @ T[p.j][:3, :3].T)
-            proj_j, _ = _project(X_x, T[p.j], self.Ks[p.j])
-            proj_i, _ = _project(X_y, T[p.i], self.Ks[p.i])
-            out.append((w * (proj_j - uv_j)).ravel())
-            out.append((w * (proj_i - uv_i)).ravel())
-            if probe:  # eq:inter only for rays of matches on the probe
-                out.append(self._hinge(T[p.i], self.Ks[p.i], n_i))
-                out.append(self._hinge(T[p.j], self.Ks[p.j], n_j))
+        for kp in self.pairs:
+            p, Ti, Tj, Ki, Kj = kp.pair, T[kp.pair.i], T[kp.pair.j], self.Ks[kp.pair.i], self.Ks[kp.pair.j]
+            X, ok = triangulate_midpoints(Ti, Ki, kp.uv_i, Tj, Kj, kp.uv_j)
+            w = kp.w * ok
+            uv_i, _ = _project(X, Ti, Ki)
+            uv_j, _ = _project(X, Tj, Kj)
+            out.append((w[:, None] * (uv_j - kp.uv_j)).ravel())
+            out.append((w[:, None] * (uv_i - kp.uv_i)).ravel())
+            if kp.probe:  # eq:inter only for rays of matches on the probe
+                out.append(self._hinge(Ti, Ki, kp.uv_i))
+                out.append(self._hinge(Tj, Kj, kp.uv_j))
+        for a, b, sa, sb in self.sil_pairs:
+            r = tangency_residuals(T[a], sa, T[b], sb)
+            f = 0.5 * (self.Ks[a][0, 0] + self.Ks[b][0, 0])
+            out.append(self.cfg.silhouette_weight * f * np.nan_to_num(r, nan=0.0))
         if self.scale_view is not None:
             baseline = np.linalg.norm(T[self.scale_view][:3, 3] - T[self.gauge][:3, 3])
             out.append(np.array([self.cfg.scale_weight * np.log(baseline / self.baseline0)]))
         return np.concatenate(out)
 
-    def _hinge(self, T: np.ndarray, K: np.ndarray, nrm: np.ndarray) -> np.ndarray:
+    def _hinge(self, T: np.ndarray, K: np.ndarray, uv: np.ndarray) -> np.ndarray:
         """eq:inter: max(dist(ray, probe centre) - L, 0), in pixels at the probe's distance."""
-        d = nrm @ T[:3, :3].T
+        d = _rays(T, K, uv)
         d = d / np.sqrt((d * d).sum(1))[:, None]
         c = -T[:3, 3]  # probe centre (origin) relative to the camera centre
         along = d @ c
@@ -189,53 +202,31 @@ class _Problem:
         px = K[0, 0] / max(np.linalg.norm(c), 1e-9)
         return self.cfg.ray_weight * px * np.maximum(dist - self.radius, 0.0)
 
-    def sparsity(self) -> coo_matrix:
-        """Which parameters each residual depends on (rows in the order of `residuals`)."""
-        rows, cols = [], []
 
-        def pose_cols(rr: np.ndarray, views) -> None:
-            for v in views:
-                if v != self.gauge:
-                    c = self.col[v]
-                    rows.append(np.repeat(rr, 6))
-                    cols.append(np.tile(np.arange(c, c + 6), len(rr)))
+class _Kept:
+    """The kept matches of one pair, with their residual weights."""
 
-        r = 0
-        for p, kp, (s0, e0, s1, e1), probe in zip(self.pairs, self.keep, self.depth_slices, self.on_probe):
-            n = int(kp.sum())
-            idx = np.arange(n)
-            for blk, dep0 in enumerate((s0, s1)):  # projection of X_x into j, then of X_y into i
-                rr = r + blk * 2 * n + np.stack([2 * idx, 2 * idx + 1], 1).ravel()  # [2n]
-                rows.append(rr)
-                cols.append(np.repeat(dep0 + idx, 2))
-                pose_cols(rr, (p.i, p.j))
-            r += 4 * n
-            if probe:  # hinge rows depend on one pose each
-                pose_cols(r + idx, (p.i,))
-                pose_cols(r + n + idx, (p.j,))
-                r += 2 * n
-        if self.scale_view is not None:
-            pose_cols(np.array([r]), (self.scale_view,))
-            r += 1
-        rows, cols = np.concatenate(rows), np.concatenate(cols)
-        return coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(r, self.n_params))
+    def __init__(self, pair: PairMatches, keep: np.ndarray, probe: bool) -> None:
+        self.pair, self.probe = pair, probe
+        self.uv_i, self.uv_j = pair.uv_i[keep], pair.uv_j[keep]
+        self.w = np.sqrt(np.clip(pair.confidence[keep], 1e-3, None))
 
 
 def bundle_adjust(poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray], pairs: list[PairMatches], probe_radius: float,
-                  fallback_depth: dict[int, float], config: BundleAdjustConfig | None = None,
-                  scene_pairs: list[PairMatches] | None = None) -> BundleAdjustResult:
-    """Refine every pose but the first (the gauge) and one surface depth per match end.
+                  config: BundleAdjustConfig | None = None,
+                  scene_pairs: list[PairMatches] | None = None,
+                  silhouettes: dict[int, Silhouette] | None = None) -> BundleAdjustResult:
+    """Refine every pose but the first (the gauge); the match points are triangulated, not unknowns.
 
     Args:
         poses: view -> initial T_probe_camera [4,4]; the smallest index is the gauge.
         Ks: view -> [3,3] intrinsics (undistorted pixels).
         pairs: probe matches between posed views (undistorted uv).
         probe_radius: L of eq:inter (probe frame units).
-        fallback_depth: view -> depth (camera z) used where triangulation is ill-posed
-            (typically the probe centre's depth).
         scene_pairs: optional full-image matches (the scene branch's L_GeoSce): same
-            projection distance, no probe hinge, no scale prior; ends that cannot be
-            triangulated are left out.
+            projection distance, no probe hinge or surface, no scale prior; matches whose rays
+            meet at less than min_parallax_deg at the start are left out.
+        silhouettes: view -> probe outline (undistorted) for the epipolar tangency term.
     Returns:
         BundleAdjustResult.
     """
@@ -247,62 +238,49 @@ def bundle_adjust(poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray], pairs
     gauge = min(poses)
     if not pairs:
         return BundleAdjustResult(poses={k: v.copy() for k, v in poses.items()})
-    keep, init_d = [], []
+    keep = []
     for p, probe in zip(pairs, on_probe):
         dx, dy = triangulate_depths(poses[p.i], Ks[p.i], p.uv_i, poses[p.j], Ks[p.j], p.uv_j, cfg.min_parallax_deg)
         keep.append(np.ones(len(dx), bool) if probe else np.isfinite(dx) & np.isfinite(dy))
-        dx = np.where(np.isfinite(dx), dx, fallback_depth[p.i])
-        dy = np.where(np.isfinite(dy), dy, fallback_depth[p.j])
-        init_d.append((np.log(dx), np.log(dy)))
-    x_pose = np.zeros(6 * (len(poses) - 1))
-    cur_d = init_d
-    res_px = None
+    x = None
     for _ in range(max(1, cfg.rounds)):
-        prob = _Problem(poses, Ks, pairs, keep, probe_radius, gauge, cfg, on_probe)
-        x0 = np.concatenate([x_pose] + [d[kp] for (ldx, ldy), kp in zip(cur_d, keep) for d in (ldx, ldy)])
-        sol = least_squares(prob.residuals, x0, jac_sparsity=prob.sparsity(), loss="huber", f_scale=cfg.huber_px,
-                            x_scale="jac", method="trf", max_nfev=cfg.max_nfev, tr_solver="lsmr")
-        x_pose = sol.x[:prob.n_pose]
-        # write the solved depths back at the kept positions, then re-judge every match end
-        new_d = []
-        for (ldx, ldy), kp, (s0, e0, s1, e1) in zip(cur_d, keep, prob.depth_slices):
-            ldx, ldy = ldx.copy(), ldy.copy()
-            ldx[kp], ldy[kp] = sol.x[s0:e0], sol.x[s1:e1]
-            new_d.append((ldx, ldy))
-        cur_d = new_d
-        T = {k: prob.pose(sol.x, k) for k in poses}
-        res_px = _pair_errors(T, Ks, pairs, cur_d)
+        prob = _Problem(poses, Ks, pairs, keep, on_probe, probe_radius, gauge, cfg, silhouettes)
+        x0 = np.zeros(prob.n_params) if x is None else x
+        sol = least_squares(prob.residuals, x0, loss="huber", f_scale=cfg.huber_px, x_scale="jac", method="trf",
+                            max_nfev=cfg.max_nfev)
+        x = sol.x
+        T = {k: prob.pose(x, k) for k in poses}
+        res_px, valid = _pair_errors(T, Ks, pairs)
         allr = np.concatenate([r[k] for r, k in zip(res_px, keep)]) if any(k.any() for k in keep) else np.zeros(1)
         thr = max(cfg.outlier_px, 3.0 * float(np.median(allr)))
-        new_keep = [(r < thr) & (k | probe) for r, k, probe in zip(res_px, keep, on_probe)]
+        new_keep = [(r < thr) & v & (k | probe) for r, v, k, probe in zip(res_px, valid, keep, on_probe)]
         if all(np.array_equal(a, b) for a, b in zip(new_keep, keep)):
-            keep = new_keep
             break
         keep = new_keep
     n = len(probe_pairs)
-    return _result(T, Ks, pairs[:n], keep[:n], cur_d[:n], res_px[:n])
+    return _result(T, Ks, pairs[:n], new_keep[:n], res_px[:n])
 
 
-def _pair_errors(T, Ks, pairs, depths) -> list[np.ndarray]:
-    """Per match: the larger of the two projection distances (pixels)."""
-    out = []
-    for p, (ldx, ldy) in zip(pairs, depths):
-        X_x = T[p.i][:3, 3] + np.exp(ldx)[:, None] * _rays(T[p.i], Ks[p.i], p.uv_i)
-        X_y = T[p.j][:3, 3] + np.exp(ldy)[:, None] * _rays(T[p.j], Ks[p.j], p.uv_j)
-        e1 = np.linalg.norm(_project(X_x, T[p.j], Ks[p.j])[0] - p.uv_j, axis=1)
-        e2 = np.linalg.norm(_project(X_y, T[p.i], Ks[p.i])[0] - p.uv_i, axis=1)
-        out.append(np.maximum(e1, e2))
-    return out
+def _pair_errors(T, Ks, pairs) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per match: the larger of the two reprojection distances of its triangulated point (pixels),
+    and whether it triangulates in front of both cameras."""
+    err, valid = [], []
+    for p in pairs:
+        X, ok = triangulate_midpoints(T[p.i], Ks[p.i], p.uv_i, T[p.j], Ks[p.j], p.uv_j)
+        e1 = np.linalg.norm(_project(X, T[p.j], Ks[p.j])[0] - p.uv_j, axis=1)
+        e2 = np.linalg.norm(_project(X, T[p.i], Ks[p.i])[0] - p.uv_i, axis=1)
+        err.append(np.where(ok, np.maximum(e1, e2), np.inf))
+        valid.append(ok)
+    return err, valid
 
 
-def _result(T, Ks, pairs, keep, depths, res_px) -> BundleAdjustResult:
+def _result(T, Ks, pairs, keep, res_px) -> BundleAdjustResult:
     pts: dict[int, list] = {}
     med: dict[int, list] = {}
-    for p, kp, (ldx, ldy), r in zip(pairs, keep, depths, res_px):
-        X_x = T[p.i][:3, 3] + np.exp(ldx[kp])[:, None] * _rays(T[p.i], Ks[p.i], p.uv_i[kp])
-        X_y = T[p.j][:3, 3] + np.exp(ldy[kp])[:, None] * _rays(T[p.j], Ks[p.j], p.uv_j[kp])
-        pts.setdefault(p.i, []).append((p.uv_i[kp], X_x))
-        pts.setdefault(p.j, []).append((p.uv_j[kp], X_y))
+    for p, kp, r in zip(pairs, keep, res_px):
+        X, _ = triangulate_midpoints(T[p.i], Ks[p.i], p.uv_i[kp], T[p.j], Ks[p.j], p.uv_j[kp])
+        pts.setdefault(p.i, []).append((p.uv_i[kp], X))
+        pts.setdefault(p.j, []).append((p.uv_j[kp], X))
         med.setdefault(p.i, []).append(r[kp])
         med.setdefault(p.j, []).append(r[kp])
     points = {k: (np.concatenate([a for a, _ in v]), np.concatenate([b for _, b in v])) for k, v in pts.items()}

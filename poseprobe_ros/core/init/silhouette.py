@@ -1,0 +1,90 @@
+"""Epipolar tangency of the probe's silhouettes: a shape-free check (and residual) of two views' relative pose.
+
+Why: the planes through the baseline of two cameras that touch the probe are the same planes
+seen from either camera, whatever the probe's shape. So the range of epipolar planes that meet
+silhouette a must equal the range that meets silhouette b; the two extreme planes are tangent to
+the object at its frontier points. A wrong relative pose moves these extremes apart. Measured on
+the bundled synthetic bags under ground-truth poses the extremes agree within 0.1 deg, while a
+wrong pose from self-consistent but wrong matches (synth_toy_3view) is off by 8-13 deg. Masks
+complement the matches exactly where those are weakest: a small object's matches leave the
+rotation about an axis orthogonal to the baseline poorly determined.
+
+Convention: an epipolar plane is identified by the direction of its normal n = b x d (b the
+unit baseline from camera a to camera b, d a ray direction, probe frame); n is the same vector
+for a point seen from either camera because both centres lie on the baseline. Its angle theta is
+measured in a basis (u1, u2) orthogonal to b. Extremes whose outline point touches the image
+border are not tangencies (the silhouette is cut there) and are left out (NaN).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass
+class Silhouette:
+    """A probe outline in one view."""
+
+    rays: np.ndarray
+    """[N,3] camera-frame directions K^-1 [u, v, 1] of the outline pixels."""
+    cut: np.ndarray
+    """[N] bool: the outline point is within border_px of the image border (not a real edge)."""
+
+
+def silhouette_outline(mask: np.ndarray, K: np.ndarray, border_px: int = 2) -> Silhouette | None:
+    """The outer outline of a probe mask (undistorted pixels), or None for an empty mask."""
+    m = np.ascontiguousarray(mask.astype(np.uint8))
+    contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return None
+    uv = np.concatenate([c[:, 0, :] for c in contours]).astype(np.float64)
+    h, w = mask.shape
+    cut = ((uv[:, 0] < border_px) | (uv[:, 1] < border_px) | (uv[:, 0] > w - 1 - border_px)
+           | (uv[:, 1] > h - 1 - border_px))
+    rays = np.column_stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(uv))])
+    return Silhouette(rays=rays, cut=cut)
+
+
+def _plane_angles(T: np.ndarray, sil: Silhouette, b: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
+    n = np.cross(b, sil.rays @ T[:3, :3].T)
+    return np.arctan2(n @ u2, n @ u1)
+
+
+def tangency_residuals(T_a: np.ndarray, sil_a: Silhouette, T_b: np.ndarray, sil_b: Silhouette,
+                       max_range_deg: float = 150.0) -> np.ndarray:
+    """[2] differences (radians, a minus b) of the lowest and the highest epipolar-plane angle touching
+    each silhouette, under poses T_probe_camera of views a and b; NaN where not a tangency (cut by the
+    image border, or the epipole inside a silhouette so that the range wraps)."""
+    base = T_b[:3, 3] - T_a[:3, 3]
+    norm = np.linalg.norm(base)
+    if norm < 1e-12:
+        return np.full(2, np.nan)
+    b = base / norm
+    u1 = np.cross(b, [1.0, 0.0, 0.0] if abs(b[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u1 /= np.linalg.norm(u1)
+    u2 = np.cross(b, u1)
+    ta = _plane_angles(T_a, sil_a, b, u1, u2)
+    tb = _plane_angles(T_b, sil_b, b, u1, u2)
+    ref = np.angle(np.exp(1j * ta).mean())  # unwrap both around view a's mean plane
+    ta = np.angle(np.exp(1j * (ta - ref)))
+    tb = np.angle(np.exp(1j * (tb - ref)))
+    out = np.full(2, np.nan)
+    lim = np.radians(max_range_deg)
+    if ta.max() - ta.min() > lim or tb.max() - tb.min() > lim:
+        return out
+    ia, ib = np.argmin(ta), np.argmin(tb)
+    if not (sil_a.cut[ia] or sil_b.cut[ib]):
+        out[0] = ta[ia] - tb[ib]
+    ia, ib = np.argmax(ta), np.argmax(tb)
+    if not (sil_a.cut[ia] or sil_b.cut[ib]):
+        out[1] = ta[ia] - tb[ib]
+    return out
+
+
+def tangency_error_deg(T_a: np.ndarray, sil_a: Silhouette, T_b: np.ndarray, sil_b: Silhouette) -> float:
+    """Largest valid extreme difference in degrees (0 when neither extreme is a tangency)."""
+    r = tangency_residuals(T_a, sil_a, T_b, sil_b)
+    r = r[np.isfinite(r)]
+    return float(np.degrees(np.abs(r).max())) if len(r) else 0.0

@@ -1,0 +1,113 @@
+"""Bundle adjustment (optim/bundle_adjust.py) on exact synthetic correspondences of points on a box."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from poseprobe_ros.core.geometry.se3 import rotation_angle_deg, se3_exp
+from poseprobe_ros.core.init.geometric_refine import PairMatches
+from poseprobe_ros.core.optim.bundle_adjust import BundleAdjustConfig, bundle_adjust
+
+from object_synth import look_at
+
+K = np.array([[450.0, 0, 240], [0, 450.0, 180], [0, 0, 1]])
+HALF = np.array([0.06, 0.04, 0.1])
+
+
+def _box_surface(n: int, rng) -> np.ndarray:
+    """n points uniformly on the faces of the box |p| <= HALF."""
+    p = rng.uniform(-1, 1, size=(n, 3)) * HALF
+    axis = rng.integers(0, 3, n)
+    p[np.arange(n), axis] = np.sign(rng.uniform(-1, 1, n)) * HALF[axis]
+    return p
+
+
+def _project(X, T):
+    Xc = (X - T[:3, 3]) @ T[:3, :3]
+    uv = Xc[:, :2] / Xc[:, 2:3] @ K[:2, :2].T + K[:2, 2]
+    return uv, Xc[:, 2]
+
+
+def _scene(rng, noise_px=0.2, n=400, outliers=0):
+    poses = {k: look_at(np.array(c)) for k, c in enumerate([(0.45, 0.1, 0.2), (0.3, 0.35, 0.22), (0.02, 0.45, 0.25)])}
+    X = _box_surface(n, rng)
+    pairs = []
+    for i, j in ((0, 1), (1, 2), (0, 2)):
+        ui, zi = _project(X, poses[i])
+        uj, zj = _project(X, poses[j])
+        ci, cj = -poses[i][:3, 3], -poses[j][:3, 3]
+        # keep points on faces that both cameras see (outward normal towards both)
+        n_out = np.sign(X) * (np.abs(np.abs(X) - HALF) < 1e-9)
+        vis = ((n_out * (poses[i][:3, 3] - X)).sum(1) > 0) & ((n_out * (poses[j][:3, 3] - X)).sum(1) > 0)
+        ui = ui[vis] + rng.normal(0, noise_px, (vis.sum(), 2))
+        uj = uj[vis] + rng.normal(0, noise_px, (vis.sum(), 2))
+        if outliers:
+            uj[:outliers] += rng.uniform(20, 60, (outliers, 2))
+        pairs.append(PairMatches(i, j, ui, uj, np.ones(len(ui))))
+    return poses, pairs
+
+
+def _perturbed(poses, rng, deg=3.0):
+    out = {0: poses[0].copy()}
+    for k in (1, 2):
+        xi = np.r_[rng.normal(size=3) * np.radians(deg) / np.sqrt(3), rng.normal(size=3) * 0.01]
+        out[k] = poses[k] @ se3_exp(xi)
+    return out
+
+
+def _rel_errors(est, gt):
+    return [rotation_angle_deg(est[a][:3, :3].T @ est[b][:3, :3], gt[a][:3, :3].T @ gt[b][:3, :3])
+            for a, b in ((0, 1), (1, 2), (0, 2))]
+
+
+@pytest.mark.parametrize("noise_px, bound_deg", [(0.0, 1e-3), (0.05, 0.15)])
+def test_recovers_relative_poses_from_perturbed_start(noise_px, bound_deg):
+    rng = np.random.default_rng(3)
+    gt, pairs = _scene(rng, noise_px=noise_px)
+    start = _perturbed(gt, rng)
+    assert max(_rel_errors(start, gt)) > 2.0
+    res = bundle_adjust(start, {k: K for k in gt}, pairs, float(np.linalg.norm(HALF)),
+                        BundleAdjustConfig(ray_weight=0.0))
+    assert max(_rel_errors(res.poses, gt)) < bound_deg
+    assert np.allclose(res.poses[0], start[0])  # the gauge view does not move
+    assert all(v < 0.2 + 3 * noise_px for v in res.median_px.values())
+
+
+def test_same_optimum_from_the_truth_and_from_a_perturbed_start():
+    """The pose-only problem has no spurious minimum near the truth: both starts end at one solution."""
+    rng = np.random.default_rng(3)
+    gt, pairs = _scene(rng, noise_px=0.2)
+    cfg = BundleAdjustConfig(ray_weight=0.0)
+    a = bundle_adjust(gt, {k: K for k in gt}, pairs, 1.0, cfg)
+    b = bundle_adjust(_perturbed(gt, rng), {k: K for k in gt}, pairs, 1.0, cfg)
+    assert max(rotation_angle_deg(a.poses[k][:3, :3], b.poses[k][:3, :3]) for k in gt) < 0.02
+
+
+def test_points_are_triangulated_on_the_box():
+    rng = np.random.default_rng(4)
+    gt, pairs = _scene(rng)
+    res = bundle_adjust(gt, {k: K for k in gt}, pairs, float(np.linalg.norm(HALF)), BundleAdjustConfig(ray_weight=0.0))
+    X = np.concatenate([pts for _, pts in res.points.values()])
+    outside = np.max(np.abs(X) - HALF, axis=1)  # 0 on a face, < 0 inside
+    assert np.median(np.abs(outside)) < 0.02 * HALF.max()
+
+
+def test_outliers_are_dropped():
+    """Gross outliers are rejected, and the result is the one without them."""
+    rng = np.random.default_rng(5)
+    gt, pairs = _scene(rng, outliers=15)
+    start = _perturbed(gt, rng, 1.0)
+    cfg = BundleAdjustConfig(ray_weight=0.0)
+    res = bundle_adjust(start, {k: K for k in gt}, pairs, 1.0, cfg)
+    assert not res.inliers[0][:15].any()
+    assert res.inliers[0][15:].mean() > 0.95
+    clean = [PairMatches(p.i, p.j, p.uv_i[15:], p.uv_j[15:], p.confidence[15:]) if n == 0 else p
+             for n, p in enumerate(pairs)]
+    ref = bundle_adjust(start, {k: K for k in gt}, clean, 1.0, cfg)
+    assert max(rotation_angle_deg(res.poses[k][:3, :3], ref.poses[k][:3, :3]) for k in gt) < 0.02
+
+
+def test_no_pairs_returns_the_start():
+    poses = {0: np.eye(4), 1: look_at(np.array([0.4, 0.0, 0.1]))}
+    res = bundle_adjust(poses, {0: K, 1: K}, [], 1.0)
+    assert np.allclose(res.poses[1], poses[1]) and res.points == {}
