@@ -1,7 +1,11 @@
-"""Baseline for the object branch's poses: the same views through COLMAP (pycolmap, its own SIFT, incremental mapping), known intrinsics.
+"""Baseline for the object branch's poses: the same views through COLMAP (pycolmap incremental mapping, known intrinsics), with its own SIFT or with our matches.
 
 Usage:
-    .venv/bin/python benchmarks/colmap_baseline.py [--bags A.mcap ...] [--out benchmarks/results_colmap.json]
+    .venv/bin/python benchmarks/colmap_baseline.py [--bags A.mcap ...] [--features sift|ours|both] [--out benchmarks/results_colmap.json]
+
+"ours": the matches our pipeline uses (ALIKED + LightGlue, core/init/matching.py), every pair, both
+the probe-crop matches and the full-image ones, written into COLMAP's database in place of its SIFT
+matches; COLMAP then verifies them geometrically and maps as usual.
 
 Needs `pycolmap==4.2.1` in .venv (not in requirements.txt). cv2 is imported BEFORE pycolmap
 (the other order made cv2.imwrite of a PNG crash here).
@@ -35,7 +39,52 @@ def _T_world_camera(image) -> np.ndarray:
     return np.linalg.inv(M)
 
 
-def run_bag(path: Path) -> dict:
+def _our_matches(frames) -> tuple[list[np.ndarray], dict[tuple[int, int], np.ndarray]]:
+    """Per image the keypoints [N,2] (pixel centres at integers) of all our matches, and per pair the index pairs."""
+    from poseprobe_ros.core.config import PipelineConfig
+    from poseprobe_ros.core.init.matching import Matcher
+
+    cfg = PipelineConfig().matcher
+    matchers = {"probe": Matcher(cfg), "scene": Matcher(type(cfg)(**{**cfg.__dict__, "probe_crop_px": 0}))}
+    keypoints: list[dict[tuple[float, float], int]] = [dict() for _ in frames]
+    pairs: dict[tuple[int, int], list[tuple[int, int]]] = {}
+
+    def index(k: int, uv: np.ndarray) -> int:
+        key = (round(float(uv[0]), 3), round(float(uv[1]), 3))
+        return keypoints[k].setdefault(key, len(keypoints[k]))
+
+    for region, matcher in matchers.items():
+        for a in range(len(frames)):
+            for b in range(a + 1, len(frames)):
+                fa, fb = frames[a], frames[b]
+                m = matcher.match(a, fa.rgb, fa.mask, b, fb.rgb, fb.mask, region=region)
+                ids = pairs.setdefault((a, b), [])
+                ids += [(index(a, ua), index(b, ub)) for ua, ub in zip(m.uv_a, m.uv_b)]
+    kps = [np.array(sorted(d, key=d.get), dtype=np.float64).reshape(-1, 2) for d in keypoints]
+    return kps, {ab: np.unique(np.array(v, dtype=np.uint32).reshape(-1, 2), axis=0) for ab, v in pairs.items()}
+
+
+def _write_our_matches(pycolmap, db_path: Path, names: list[str], frames, tmp: Path) -> None:
+    """Replace COLMAP's SIFT keypoints and matches in the database by ours (COLMAP's keypoints are
+    pixel-corner based: +0.5), then run its geometric verification on every pair."""
+    kps, pairs = _our_matches(frames)
+    db = pycolmap.Database.open(str(db_path)) if hasattr(pycolmap.Database, "open") else pycolmap.Database(str(db_path))
+    images = {img.name: img.image_id for img in db.read_all_images()}
+    db.clear_keypoints()
+    db.clear_descriptors()
+    db.clear_matches()
+    db.clear_two_view_geometries()
+    for k, name in enumerate(names):
+        db.write_keypoints(images[name], (kps[k] + 0.5).astype(np.float32))
+    for (a, b), ids in pairs.items():
+        db.write_matches(images[names[a]], images[names[b]], ids)
+    db.close()
+    pairs_txt = tmp / "pairs.txt"
+    pairs_txt.write_text("".join(f"{names[a]} {names[b]}\n" for a, b in pairs))
+    pycolmap.verify_matches(db_path, pairs_txt)
+
+
+def run_bag(path: Path, features: str = "sift") -> dict:
     import pycolmap
 
     bag = read_capture_bag(path)
@@ -59,7 +108,10 @@ def run_bag(path: Path) -> dict:
         db = tmp / "db.db"
         pycolmap.extract_features(db, img_dir, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
                                   device=pycolmap.Device.cpu)
-        pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
+        if features == "ours":
+            _write_our_matches(pycolmap, db, names, frames, tmp)
+        else:
+            pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
         opts = pycolmap.IncrementalPipelineOptions()
         opts.ba_refine_focal_length = False
         opts.ba_refine_principal_point = False
@@ -73,7 +125,7 @@ def run_bag(path: Path) -> dict:
     wall = time.perf_counter() - t0
     ests = [(f.stamp, poses.get(k)) for k, f in enumerate(frames)]
     ev = evaluate_poses(ests, bag.ground_truth) if len(poses) >= 2 else None
-    row = {"bag": path.name, "views": len(frames), "registered": len(poses), "wall_s": wall}
+    row = {"bag": path.name, "features": features, "views": len(frames), "registered": len(poses), "wall_s": wall}
     for name in ("umeyama", "pair_anchored"):
         e = None if ev is None else ev.by_alignment.get(name)
         row[f"{name}_rot_deg"] = None if e is None else e.mean_rot_deg
@@ -84,16 +136,20 @@ def run_bag(path: Path) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bags", nargs="*", type=Path, default=None)
+    ap.add_argument("--features", choices=("sift", "ours", "both"), default="both")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results_colmap.json")
     args = ap.parse_args(argv)
+    kinds = ("sift", "ours") if args.features == "both" else (args.features,)
     bags = args.bags or (sorted((ROOT / "bags").glob("*.mcap")) + sorted((ROOT.parent / "shared" / "bags").glob("*.mcap")))
     rows = []
     for p in bags:
-        row = run_bag(p)
-        rows.append(row)
-        print(json.dumps(row), flush=True)
-    args.out.write_text(json.dumps({"method": "COLMAP (pycolmap 4.2.1, SIFT, exhaustive, incremental)", "rows": rows},
-                                   indent=2) + "\n")
+        for kind in kinds:
+            row = run_bag(p, kind)
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    args.out.write_text(json.dumps({"method": "COLMAP (pycolmap 4.2.1, incremental mapping; features 'sift': its own "
+                                              "SIFT + exhaustive matching, 'ours': our ALIKED + LightGlue matches)",
+                                    "rows": rows}, indent=2) + "\n")
     return 0
 
 

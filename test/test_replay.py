@@ -120,3 +120,27 @@ def test_wrong_encoding_names_topic_stamp_and_expectation(tmp_path):
     assert len(line.splitlines()) == 1
     first = read_capture_bag(BAG).frames[0].stamp.to_tum()
     assert "/camera/image_raw" in line and first in line and "yuv422" in line and "expected" in line
+
+
+def test_scene_stage_fills_renders_and_metrics(tmp_path):
+    """--scene-budget-s: the scene model trains on the estimated poses; renders/ and metrics.json carry it."""
+    out = tmp_path / "scene"
+    done = run_replay(str(BAG), "--out", str(out), "--max-refine-steps", "2", "--scene-budget-s", "20",
+                      "--scene-downscale", "8", "--no-progress")
+    assert done.returncode == 0, done.stderr[-3000:]
+    metrics = json.loads((out / "metrics.json").read_text())
+    scene = metrics["scene"]
+    assert scene["train_steps"] > 0 and scene["resolution"][0] == read_capture_bag(BAG).frames[0].camera.width // 8
+    assert metrics["stage_times_s"]["scene"] > 0
+    truth = read_capture_bag(BAG)
+    if truth.ground_truth.eval_views:
+        nv = scene["novel_view"]
+        assert len(nv["per_view"]) == len(truth.ground_truth.eval_views)
+        assert 0 < nv["with_refinement"]["psnr"] < 60 and 0 < nv["with_refinement"]["ssim"] <= 1
+        assert nv["with_refinement"]["lpips"] is not None or nv["lpips_reason"]  # a value or the reason why not
+    import numpy as np
+
+    w = truth.frames[0].camera.width // 8
+    depth = np.load(next((out / "renders").glob("keyframe_00_*_depth.npy")))
+    assert depth.shape[1] == w  # the scene model's render, not the full-size probe render
+    assert "held-out views" in done.stdout and "scene model" in done.stdout

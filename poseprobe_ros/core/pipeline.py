@@ -102,7 +102,7 @@ class PoseProbePipeline:
         self._branch_views: set[int] = set()
         self._times: dict[str, float] = {}
         self._structure: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # view -> (uv, probe points) from bundle adjustment
-        self._adjusted_views: frozenset[int] = frozenset()  # registered views at the last bundle adjustment
+        self._adjusted_views: frozenset[int] = frozenset()  # registered views at the last full bundle adjustment
         self._scene_matches: dict[tuple[int, int], Matches] = {}  # full-image matches (undistorted)
         self._rng = np.random.default_rng(self.config.seed)
         if getattr(self, "_matcher", None) is None:
@@ -163,9 +163,42 @@ class PoseProbePipeline:
         except RegistrationError as exc:
             view.estimate = ViewEstimate(frame.stamp, False, None, str(exc), 0, 0.0)
         if view.estimate.registered:
-            self._drop_refiner()
-            self._bundle_adjust()
+            self._adjust_with(index, view.estimate)
         return view.estimate
+
+    def _adjust_with(self, index: int, estimate: ViewEstimate) -> None:
+        """Incremental bundle adjustment with a newly registered view. The view is taken back (and every
+        pose restored) when, adjusted, it still disagrees with the posed views' silhouettes: its matches
+        were wrong as a set. Checked after the adjustment because PnP poses can be several degrees off
+        and right. Measured (max tangency error after it): right views of the bundled bags 0.00-0.07
+        deg, views from wrong match sets (synth_toy_3view) 6.7 and 10 deg."""
+        view = self._views[index]
+        saved = {k: self._views[k].estimate.T_probe_camera.copy() for k in self._registered() if k != index}
+        state = (self._structure, self._adjusted_views)
+        view.estimate = estimate
+        self._drop_refiner()
+        check = self.config.init_mode == "pnp" and view.silhouette is not None and bool(saved)
+        if check:
+            # first on the matches alone: started from the PnP pose, the joint adjustment can bend a
+            # wrong match set into agreement with the silhouettes; from the matches' own optimum it cannot
+            self._bundle_adjust(with_scene=False, silhouettes=False)
+        self._bundle_adjust(with_scene=self.config.bundle_adjust.scene_in_incremental)
+        if not check:
+            return
+        T = view.estimate.T_probe_camera
+        worst = max((tangency_error_deg(self._views[k].estimate.T_probe_camera, self._views[k].silhouette, T,
+                                        view.silhouette)
+                     for k in saved if self._views[k].silhouette is not None), default=0.0)
+        if worst > self.config.pnp.max_tangency_deg:
+            for k, T_old in saved.items():
+                self._views[k].estimate.T_probe_camera = T_old
+            self._structure, self._adjusted_views = state
+            view.matches = {}
+            view.estimate = ViewEstimate(view.frame.stamp, False, None,
+                                         f"view {view.frame.stamp}: pose inconsistent with the probe's silhouettes "
+                                         f"after adjustment (epipolar tangency off by {worst:.1f} deg > "
+                                         f"{self.config.pnp.max_tangency_deg} deg): wrong matches? ({estimate.reason})",
+                                         estimate.n_inliers, 0.0)
 
     def _drop_refiner(self) -> None:
         """The problem changed: keep the fitted cuboid, rebuild the refiner lazily from the current poses."""
@@ -183,27 +216,30 @@ class PoseProbePipeline:
                 except RegistrationError as exc:
                     est = ViewEstimate(v.frame.stamp, False, None, str(exc), 0, 0.0)
                 if est.registered:
-                    v.estimate = est
-                    self._drop_refiner()
-                    self._bundle_adjust()
+                    self._adjust_with(k, est)
         return self.estimates()
 
-    def _bundle_adjust(self, force: bool = False) -> None:
-        """Incremental step: all registered poses and the probe's surface points by eq:geo-cons (optim/bundle_adjust.py).
+    def _bundle_adjust(self, force: bool = False, with_scene: bool = True, silhouettes: bool = True) -> None:
+        """All registered poses by eq:geo-cons (optim/bundle_adjust.py).
 
-        Skipped for the identity / noisy initial-pose ablations, whose point is what refinement does from a bad start.
+        Incremental steps (after each registration) use the probe matches and silhouettes only, so that
+        first poses come fast; refine() adds the full-image matches (with_scene), which need a whole-image
+        matching pass per pair. Skipped for the identity / noisy initial-pose ablations, whose point is
+        what refinement does from a bad start.
         """
         reg = self._registered()
         if len(reg) < 2 or (self.config.init_mode != "pnp" and not force):
             return
-        self._adjusted_views = frozenset(reg)
         poses = {k: self._views[k].estimate.T_probe_camera for k in reg}
         Ks = {k: self._views[k].K for k in reg}
-        scene = self._scene_pairs(reg, poses, Ks) if self.config.bundle_adjust.scene_matches else []
+        with_scene = with_scene and self.config.bundle_adjust.scene_matches
+        if with_scene or not self.config.bundle_adjust.scene_matches:
+            self._adjusted_views = frozenset(reg)
+        scene = self._scene_pairs(reg, poses, Ks) if with_scene else []
         t0 = time.perf_counter()
         res = bundle_adjust(poses, Ks, self.pair_matches(), float(np.linalg.norm(self.half_extents)),
                             self.config.bundle_adjust, scene_pairs=scene,
-                            silhouettes={k: self._views[k].silhouette for k in reg})
+                            silhouettes={k: self._views[k].silhouette for k in reg} if silhouettes else None)
         for k in reg:
             self._views[k].estimate.T_probe_camera = res.poses[k]
         self._structure = res.points
@@ -346,7 +382,7 @@ class PoseProbePipeline:
                on_progress: Callable[[list[ViewEstimate], dict], None] | None = None) -> None:
         """Anytime refinement; callable repeatedly.
 
-        Bundle adjustment of every registered pose and the probe's surface points (when the view set
+        Bundle adjustment of every registered pose with the full-image matches (when the view set
         changed since the last one), then steps of the cuboid fit (the probe's proportions, used for
         lifting and the mesh) and of the learned object branch when one was given.
 
@@ -443,9 +479,10 @@ class PipelineRun:
 def estimate_capture(frames: list[Frame], config: PipelineConfig | None = None,
                      progress: Callable[[list[ViewEstimate], dict], None] | None = None,
                      object_branch_factory: ObjectBranchFactory | None = None,
-                     max_steps: int | None = None, steps_per_view: int = 3) -> PipelineRun:
-    """Run add_view on every frame (a few refinement steps after each newly registered view, as the
-    paper's incremental scheme does; failures retried once), then refine; returns estimates and stage times."""
+                     max_steps: int | None = None, steps_per_view: int = 0) -> PipelineRun:
+    """Run add_view on every frame (each registration is followed by the incremental bundle adjustment;
+    steps_per_view > 0 adds refinement steps there; failures retried once), then refine; returns
+    estimates and stage times."""
     pipe = PoseProbePipeline(config, object_branch_factory)
     t0 = time.perf_counter()
     for f in frames:

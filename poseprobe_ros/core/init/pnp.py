@@ -32,10 +32,17 @@ class PnPConfig:
     """Inlier fraction below this: rejected (mostly wrong matches)."""
     max_median_px: float = 3.0
     """Median inlier reprojection error above this: rejected."""
+    min_support: int = 30
+    """A pose needs at least this many matches (with all posed views) that agree with it epipolarly
+    (< 1.5 px) and triangulate in front of both cameras; weaker views wait for more posed neighbours.
+    Measured: a view of synth_can_6view registered 178 deg wrong from 13 PnP inliers; right poses of
+    the bundled bags have 88-1300."""
     max_tangency_deg: float = 3.0
-    """A pose whose silhouette epipolar tangency (init/silhouette.py) with a posed view is off by more
-    than this is rejected: measured, right poses are within 1 deg before the bundle adjustment, poses
-    from self-consistent wrong matches 8-13 deg off."""
+    """Silhouette check (init/silhouette.py): a candidate pose off the posed views' silhouettes by more
+    than this gives way to the other candidate, and a view still off by more after its bundle
+    adjustment is taken back. Measured: adjusted right poses of the bundled bags agree within 0.7 deg;
+    poses from self-consistent wrong matches were 7-18 deg off; PnP poses before the adjustment can
+    be 8-14 deg off and right (dtu_scan37_6view), hence the check after it."""
 
 
 @dataclass

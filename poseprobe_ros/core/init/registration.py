@@ -89,8 +89,10 @@ def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, 
         probe_radius: L of eq:inter.
         lift_fn: lifting onto the current surface (e.g. the bundle-adjusted probe points);
             None: ray casting on sdf_fn.
-        silhouettes, new_silhouette: probe outlines of the posed views and of the new one; candidate
-            poses whose epipolar tangency with them is off by more than max_tangency_deg are refused.
+        silhouettes, new_silhouette: probe outlines of the posed views and of the new one: of the PnP and
+            the relative-pose candidates, one whose epipolar tangency with them is off by more than
+            max_tangency_deg gives way to the other (the pipeline checks the view again after its
+            bundle adjustment).
     """
     cfg = pnp_config or PnPConfig()
 
@@ -145,10 +147,12 @@ def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, 
                     res.ok = pnp_consistent = True
                     res.T_probe_camera = cand
                     res.reason = f"registered by relative pose ({n_rel} vs {n_pnp} epipolar inliers{why})"
-    if res.ok and not pnp_consistent:
-        res.ok = False
-        res.reason = (f"pose inconsistent with the probe's silhouettes (epipolar tangency off by "
-                      f"{pnp_tangency:.1f} deg > {cfg.max_tangency_deg} deg): wrong matches?")
+    if res.ok:
+        support = epipolar_support(res.T_probe_camera, K_new, posed, matches)
+        if support < cfg.min_support:
+            res.ok = False
+            res.reason = (f"weak registration: {support} matches agree with the pose epipolarly "
+                          f"(< {cfg.min_support}); waiting for more posed views")
     if not res.ok and n_matches == 0:
         res.reason = "no probe matches with any registered view"
     per_view = {}

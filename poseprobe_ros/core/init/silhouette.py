@@ -52,11 +52,28 @@ def _plane_angles(T: np.ndarray, sil: Silhouette, b: np.ndarray, u1: np.ndarray,
     return np.arctan2(n @ u2, n @ u1)
 
 
+def _soft_extreme(theta: np.ndarray, cut: np.ndarray, softness: float, sign: float) -> tuple[float, bool]:
+    """Soft maximum (sign=+1) or minimum (-1) of theta, and whether it sits on a cut outline point.
+
+    Why soft: the hard extreme jumps between outline pixels as the pose moves, and a Gauss-Newton
+    solver stalls on such kinks; log-sum-exp at a pixel's angle is smooth and off by a similar small
+    amount in both views, which cancels in the difference."""
+    if softness <= 0:
+        i = int(np.argmax(sign * theta))
+        return float(theta[i]), bool(cut[i])
+    z = sign * theta / softness
+    w = np.exp(z - z.max())
+    w /= w.sum()
+    value = sign * softness * (np.log(np.exp(z - z.max()).sum()) + z.max())
+    return float(value), bool((w * cut).sum() > 0.5)
+
+
 def tangency_residuals(T_a: np.ndarray, sil_a: Silhouette, T_b: np.ndarray, sil_b: Silhouette,
-                       max_range_deg: float = 150.0) -> np.ndarray:
+                       max_range_deg: float = 150.0, softness: float = 0.0) -> np.ndarray:
     """[2] differences (radians, a minus b) of the lowest and the highest epipolar-plane angle touching
     each silhouette, under poses T_probe_camera of views a and b; NaN where not a tangency (cut by the
-    image border, or the epipole inside a silhouette so that the range wraps)."""
+    image border, or the epipole inside a silhouette so that the range wraps). softness > 0 (radians,
+    about a pixel's angle) takes smooth extremes, for optimisation."""
     base = T_b[:3, 3] - T_a[:3, 3]
     norm = np.linalg.norm(base)
     if norm < 1e-12:
@@ -74,12 +91,11 @@ def tangency_residuals(T_a: np.ndarray, sil_a: Silhouette, T_b: np.ndarray, sil_
     lim = np.radians(max_range_deg)
     if ta.max() - ta.min() > lim or tb.max() - tb.min() > lim:
         return out
-    ia, ib = np.argmin(ta), np.argmin(tb)
-    if not (sil_a.cut[ia] or sil_b.cut[ib]):
-        out[0] = ta[ia] - tb[ib]
-    ia, ib = np.argmax(ta), np.argmax(tb)
-    if not (sil_a.cut[ia] or sil_b.cut[ib]):
-        out[1] = ta[ia] - tb[ib]
+    for k, sign in enumerate((-1.0, 1.0)):
+        ea, cut_a = _soft_extreme(ta, sil_a.cut, softness, sign)
+        eb, cut_b = _soft_extreme(tb, sil_b.cut, softness, sign)
+        if not (cut_a or cut_b):
+            out[k] = ea - eb
     return out
 
 

@@ -39,7 +39,14 @@ class BundleAdjustConfig:
     huber_px: float = 1.5
     """Huber threshold of rho in eq:geo-dis (pixels)."""
     ray_weight: float = 1.0
-    """Weight of the ray-to-probe hinge (eq:inter), in pixels per pixel-equivalent of miss distance."""
+    """Weight of the ray-to-probe hinge (eq:inter), in pixels per pixel-equivalent of miss distance: rays
+    through the probe's matches must pass within L of the probe centre. It ties chained views (whose
+    matches share few points) to the probe; without it a ring of 6 views bent by 18 deg
+    (synth_box_6view, 1.1 deg with it)."""
+    ray_radius_scale: float = 1.5
+    """L of eq:inter = this x the probe radius passed in (the initial cuboid's half diagonal). At 1.0 the
+    hinge was active on right poses (the mask is dilated, the cuboid approximate) and pulled them off
+    (synth_can_3view 6.9 deg vs 1.9 deg at 1.5)."""
     scale_weight: float = 100.0
     """Weight of the scale-gauge prior (log ratio of the first two cameras' distance to its initial value)."""
     outlier_px: float = 4.0
@@ -51,14 +58,18 @@ class BundleAdjustConfig:
     scene_matches: bool = True
     """Also use full-image matches (the scene branch's L_GeoSce): they see far more of the field of view
     than the probe and break the rotation/translation ambiguity of a small object."""
+    scene_in_incremental: bool = False
+    """Use the full-image matches already in the incremental adjustment after each registration (one
+    whole-image matching pass per new pair before the next view's pose), not only in refine()."""
     scene_epipolar_px: float = 8.0
     """Full-image matches must agree with the current (probe-based) poses within this Sampson distance."""
     min_parallax_deg: float = 1.0
     """Full-image matches whose rays meet at a smaller angle (at the start) are left out."""
-    silhouette_weight: float = 10.0
+    silhouette_weight: float = 1.0
     """Weight of the silhouettes' epipolar tangency (init/silhouette.py) for every pair of views, matched
-    or not: 2 residuals a pair, f x angle difference (pixels). Why this large: two residuals stand
-    against hundreds of matches, and they carry what the matches of a small object lack."""
+    or not: 2 residuals a pair, f x angle difference (pixels), i.e. a mask edge counts like a match
+    end of pixel accuracy. Higher weights trust the masks more than they deserve on real data
+    (dtu_scan37_3view: 0.9 deg at 1, 1.6 deg at 10, from the same start)."""
 
 
 @dataclass
@@ -148,7 +159,7 @@ class _Problem:
     def __init__(self, poses, Ks, pairs, keep, on_probe, radius, gauge, cfg, silhouettes=None):
         self.poses0, self.Ks, self.cfg = poses, Ks, cfg
         self.pairs = [_Kept(p, kp, probe) for p, kp, probe in zip(pairs, keep, on_probe)]
-        self.radius = radius
+        self.radius = radius * cfg.ray_radius_scale
         self.gauge = gauge
         sil = silhouettes or {}
         views = [k for k in sorted(poses) if sil.get(k) is not None]
@@ -184,8 +195,8 @@ class _Problem:
                 out.append(self._hinge(Ti, Ki, kp.uv_i))
                 out.append(self._hinge(Tj, Kj, kp.uv_j))
         for a, b, sa, sb in self.sil_pairs:
-            r = tangency_residuals(T[a], sa, T[b], sb)
             f = 0.5 * (self.Ks[a][0, 0] + self.Ks[b][0, 0])
+            r = tangency_residuals(T[a], sa, T[b], sb, softness=1.0 / f)  # smooth extremes: one pixel's angle
             out.append(self.cfg.silhouette_weight * f * np.nan_to_num(r, nan=0.0))
         if self.scale_view is not None:
             baseline = np.linalg.norm(T[self.scale_view][:3, 3] - T[self.gauge][:3, 3])

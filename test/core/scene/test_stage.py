@@ -1,0 +1,40 @@
+"""The scene stage (core/scene/stage.py) that replay_bag --scene-budget-s runs: training, renders, held-out scores."""
+from __future__ import annotations
+
+import numpy as np
+
+from poseprobe_ros.core.novel_view_eval import NovelViewEvalConfig
+from poseprobe_ros.core.scene.metrics import psnr
+from poseprobe_ros.core.scene.stage import SceneStageConfig, run_scene_stage
+from poseprobe_ros.core.scene.train import downscale_frame
+
+
+def test_stage_trains_renders_and_scores(synth_views, tmp_path):
+    _, _, bag = synth_views
+    frames = bag.frames
+    poses = [np.asarray(bag.ground_truth.T_world_camera[f.stamp]) for f in frames]
+    cfg = SceneStageConfig(budget_s=25.0, downscale=8, scene_matches=False,
+                           evaluation=NovelViewEvalConfig(test_time_steps=10, test_time_rays=128))
+    metrics, branch = run_scene_stage(frames, poses, tmp_path, cfg, ground_truth=bag.ground_truth)
+    assert metrics["train_steps"] > 20
+    small = [downscale_frame(f, 8) for f in frames]
+    grey = [psnr(np.full_like(f.rgb, int(f.rgb.mean())), f.rgb) for f in small]
+    # it learned the views: better than their mean colour by a clear margin
+    assert min(np.subtract(metrics["train_view_psnr"], grey)) > 2.0, (metrics["train_view_psnr"], grey)
+    nv = metrics["novel_view"]
+    assert len(nv["per_view"]) == len(bag.ground_truth.eval_views)
+    assert np.isfinite(nv["with_refinement"]["psnr"]) and 0 < nv["with_refinement"]["ssim"] <= 1
+    names = {p.name for p in (tmp_path / "renders").iterdir()}
+    for i, f in enumerate(frames):
+        stem = f"keyframe_{i:02d}_{f.stamp.to_tum()}"
+        assert {f"{stem}_rgb.png", f"{stem}_depth.png", f"{stem}_depth.npy", f"{stem}_sheet.png"} <= names
+    assert sum(n.startswith("eval_") and n.endswith("_sheet.png") for n in names) == len(bag.ground_truth.eval_views)
+
+
+def test_stage_without_ground_truth_says_why(synth_views, tmp_path):
+    _, _, bag = synth_views
+    poses = [np.asarray(bag.ground_truth.T_world_camera[f.stamp]) for f in bag.frames]
+    cfg = SceneStageConfig(budget_s=2.0, downscale=8, scene_matches=False)
+    metrics, _ = run_scene_stage(bag.frames, poses, tmp_path, cfg, ground_truth=None)
+    assert metrics["novel_view"] is None and "no held-out views" in metrics["novel_view_reason"]
+    assert any(p.name.endswith("_depth.npy") for p in (tmp_path / "renders").iterdir())
