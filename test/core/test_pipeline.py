@@ -16,7 +16,7 @@ from poseprobe_ros.core.pipeline import PoseProbePipeline, estimate_capture
 from poseprobe_ros.core.types import Frame
 
 BAG = SHARED_BAGS / "synth_box_3view.mcap"
-ROT_BOUND_DEG = 7.0  # mean rotation error (measured 5.6 deg with ALIKED: the 46-deg pair 0-1 is weakly constrained; target 0.5)
+ROT_BOUND_DEG = 3.0  # mean rotation error (measured 1.6 deg with ALIKED: the 46-deg pair 0-1 is weakly constrained; target 0.5)
 
 pytestmark = pytest.mark.skipif(not BAG.exists(), reason=f"{BAG} not present")
 

@@ -1,0 +1,27 @@
+"""Nothing silently wrong: on the toy bag, whose probe matches of pairs 0-1 and 0-2 are wrong as a set
+(similar textures on the toy's parts, self-consistent), views are refused with a reason, not registered wrong."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from poseprobe_ros.bagio.reader import read_capture_bag
+from poseprobe_ros.core.config import PipelineConfig
+from poseprobe_ros.core.evaluation import evaluate_poses
+from poseprobe_ros.core.pipeline import estimate_capture
+
+BAG = Path(__file__).resolve().parents[2] / "bags" / "synth_toy_3view.mcap"
+
+
+@pytest.mark.skipif(not BAG.exists(), reason=f"{BAG} not present")
+def test_wrong_match_sets_are_refused_with_a_reason():
+    bag = read_capture_bag(BAG)
+    run = estimate_capture(bag.frames, PipelineConfig(), max_steps=0)
+    assert run.estimates[0].registered  # mask alignment
+    refused = [e for e in run.estimates if not e.registered]
+    assert all(e.reason and e.T_probe_camera is None for e in refused)
+    registered = [(e.stamp, e.T_probe_camera) for e in run.estimates if e.registered]
+    if len(registered) >= 2:  # whatever is registered must be right
+        ev = evaluate_poses(registered, bag.ground_truth)
+        assert ev.by_alignment["pair_anchored"].mean_rot_deg < 5.0, [e.reason for e in run.estimates]
