@@ -18,6 +18,7 @@ import os
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import cv2  # noqa: F401  (must precede pycolmap)
@@ -45,7 +46,7 @@ def _our_matches(frames) -> tuple[list[np.ndarray], dict[tuple[int, int], np.nda
     from poseprobe_ros.core.init.matching import Matcher
 
     cfg = PipelineConfig().matcher
-    matchers = {"probe": Matcher(cfg), "scene": Matcher(type(cfg)(**{**cfg.__dict__, "probe_crop_px": 0}))}
+    matchers = {"probe": Matcher(cfg), "scene": Matcher(replace(cfg, probe_crop_px=0))}
     keypoints: list[dict[tuple[float, float], int]] = [dict() for _ in frames]
     pairs: dict[tuple[int, int], list[tuple[int, int]]] = {}
 

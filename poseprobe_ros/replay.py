@@ -156,10 +156,8 @@ def replay(bag_path: str | os.PathLike, out_dir: str | os.PathLike, options: Rep
 
 def _scene_stage(out: Path, keyframes, ground_truth, options: ReplayOptions) -> None:
     """Scene branch on the estimated poses: renders/ replaced by its renders, metrics.json gains "scene"."""
-    import json
-
     from poseprobe_ros.core.scene.stage import SceneStageConfig, run_scene_stage
-    from poseprobe_ros.results import write_metrics
+    from poseprobe_ros.results import add_metrics_section
 
     if len(keyframes) < 2:
         raise RegistrationError(f"scene stage: needs at least 2 registered keyframes, have {len(keyframes)}")
@@ -168,13 +166,7 @@ def _scene_stage(out: Path, keyframes, ground_truth, options: ReplayOptions) -> 
     metrics, _ = run_scene_stage([f for f, _ in keyframes], [T for _, T in keyframes], out, cfg,
                                  ground_truth=ground_truth, log=lines.append)
     metrics["log"] = lines
-    path = out / "metrics.json"
-    data = json.loads(path.read_text())
-    data["scene"] = metrics
-    data.setdefault("stage_times_s", {})["scene"] = metrics["wall_s"]
-    from poseprobe_ros.results import _jsonable
-
-    write_metrics(path, _jsonable(data))
+    add_metrics_section(out / "metrics.json", "scene", metrics, stage_s=metrics["wall_s"])
 
 
 def _input_error(problem: InputProblem) -> PoseProbeError:

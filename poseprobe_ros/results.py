@@ -86,6 +86,15 @@ def write_metrics(path: Path, metrics: dict) -> None:
     _atomic_write(Path(path), lambda p: p.write_text(text + "\n"))
 
 
+def add_metrics_section(path: Path, name: str, section: dict, stage_s: float | None = None) -> None:
+    """Add (or replace) a top-level section of an existing metrics.json, and its stage wall time."""
+    data = json.loads(Path(path).read_text())
+    data[name] = section
+    if stage_s is not None:
+        data.setdefault("stage_times_s", {})[name] = float(stage_s)
+    write_metrics(Path(path), _jsonable(data))
+
+
 def write_results(out_dir, pipeline, ground_truth: GroundTruth | None = None, extra: dict | None = None,
                   mesh_resolution: int = 96) -> dict[str, Path]:
     """poses_tum.txt, metrics.json and probe_mesh.ply of a PoseProbePipeline into out_dir; returns the paths."""

@@ -256,14 +256,22 @@ def test_worker_exception_reported_node_keeps_serving_and_reset_recovers():
         s.stop(5)
 
 
-def test_registration_failure_is_not_a_keyframe():
-    pipe = ScriptedPipeline(refuse={Stamp(2, 123456789)})
+def _three_frames(pipe):
+    """A session over `pipe` fed frames 0-2 and settled: (session, recorder, status)."""
     s, rec, _ = session(pipe)
     try:
         for i in range(3):
             feed(s, make_msgs(i))
         assert s.wait_until_settled(20)
-        st = s.status()
+    except BaseException:
+        s.stop(5)
+        raise
+    return s, rec, s.status()
+
+
+def test_registration_failure_is_not_a_keyframe():
+    s, rec, st = _three_frames(ScriptedPipeline(refuse={Stamp(2, 123456789)}))
+    try:
         assert st.keyframes == 2 and st.counters["registration_failed"] == 1
     finally:
         s.stop(5)
@@ -367,13 +375,8 @@ def test_config_validation_names_field():
 
 
 def test_unregistered_keyframe_kept_counted_and_not_published():
-    pipe = ScriptedPipeline(unregistered={Stamp(1, 123456789)})
-    s, rec, _ = session(pipe)
+    s, rec, st = _three_frames(ScriptedPipeline(unregistered={Stamp(1, 123456789)}))
     try:
-        for i in range(3):
-            feed(s, make_msgs(i))
-        assert s.wait_until_settled(20)
-        st = s.status()
         assert st.keyframes == 3 and st.registered == 2 and st.counters["registration_failed"] == 1
         assert Stamp(1, 123456789) not in {p.stamp for p in rec.poses}
         assert "PnP failed" in st.last_rejection

@@ -25,7 +25,7 @@ from .init.geometric_refine import GeometricRefiner, PairMatches
 from .init.mask_align import align_first_view
 from .init.matching import Matcher, Matches
 from .init.registration import PosedView, _sampson_px, essential_inliers, lift_pixels, register_view
-from .init.silhouette import Silhouette, silhouette_outline, tangency_error_deg
+from .init.silhouette import Silhouette, silhouette_outline, worst_tangency_deg
 from .optim.bundle_adjust import bundle_adjust
 from .probe.mesh import extract_mesh
 from .probe.raycast import raycast_surface
@@ -185,10 +185,8 @@ class PoseProbePipeline:
         self._bundle_adjust(with_scene=self.config.bundle_adjust.scene_in_incremental)
         if not check:
             return
-        T = view.estimate.T_probe_camera
-        worst = max((tangency_error_deg(self._views[k].estimate.T_probe_camera, self._views[k].silhouette, T,
-                                        view.silhouette)
-                     for k in saved if self._views[k].silhouette is not None), default=0.0)
+        worst = worst_tangency_deg(view.estimate.T_probe_camera, view.silhouette,
+                                   [(self._views[k].estimate.T_probe_camera, self._views[k].silhouette) for k in saved])
         if worst > self.config.pnp.max_tangency_deg:
             for k, T_old in saved.items():
                 self._views[k].estimate.T_probe_camera = T_old

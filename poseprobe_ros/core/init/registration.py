@@ -18,7 +18,7 @@ from ..geometry.camera import camera_rays
 from ..probe.raycast import raycast_surface
 from .matching import Matches
 from .pnp import PnPConfig, PnPResult, solve_pnp
-from .silhouette import Silhouette, tangency_error_deg
+from .silhouette import Silhouette, worst_tangency_deg
 
 SdfFn = Callable[[torch.Tensor], torch.Tensor]
 LiftFn = Callable[[int, np.ndarray], tuple[np.ndarray, np.ndarray]]
@@ -96,12 +96,10 @@ def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, 
     """
     cfg = pnp_config or PnPConfig()
 
+    outlines = [(v.T_probe_camera, (silhouettes or {}).get(v.index)) for v in posed]
+
     def tangency_deg(T: np.ndarray) -> float:
-        if new_silhouette is None or not silhouettes:
-            return 0.0
-        errs = [tangency_error_deg(v.T_probe_camera, silhouettes[v.index], T, new_silhouette)
-                for v in posed if silhouettes.get(v.index) is not None]
-        return max(errs, default=0.0)
+        return worst_tangency_deg(T, new_silhouette, outlines)
 
     if lift_fn is None:
         def lift_fn(index: int, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

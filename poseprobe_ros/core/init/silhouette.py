@@ -104,3 +104,11 @@ def tangency_error_deg(T_a: np.ndarray, sil_a: Silhouette, T_b: np.ndarray, sil_
     r = tangency_residuals(T_a, sil_a, T_b, sil_b)
     r = r[np.isfinite(r)]
     return float(np.degrees(np.abs(r).max())) if len(r) else 0.0
+
+
+def worst_tangency_deg(T: np.ndarray, sil: Silhouette | None, others) -> float:
+    """Largest tangency_error_deg of a view (pose T, outline sil) against (T_other, sil_other) pairs;
+    0 when there is nothing to compare (no outline on either side)."""
+    if sil is None:
+        return 0.0
+    return max((tangency_error_deg(T_o, s_o, T, sil) for T_o, s_o in others if s_o is not None), default=0.0)
