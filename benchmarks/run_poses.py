@@ -25,6 +25,7 @@ from poseprobe_ros.bagio.reader import read_capture_bag  # noqa: E402
 from poseprobe_ros.core.config import PipelineConfig  # noqa: E402
 from poseprobe_ros.core.evaluation import evaluate_poses  # noqa: E402
 from poseprobe_ros.core.pipeline import estimate_capture  # noqa: E402
+from config_overrides import apply_override  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -53,22 +54,6 @@ def run_bag(path: Path, config: PipelineConfig, max_steps: int, keyframes: int) 
             row[f"{tag}_{name}_rot_deg"] = None if e is None else e.mean_rot_deg
             row[f"{tag}_{name}_trans_x100"] = None if e is None else e.mean_trans_x100
     return row
-
-
-def apply_override(config: PipelineConfig, item: str) -> None:
-    """SECTION.FIELD=VALUE onto config, VALUE parsed as JSON (numbers, true/false) or kept as a string."""
-    path, _, raw = item.partition("=")
-    *sections, name = path.split(".")
-    target = config
-    for sec in sections:
-        target = getattr(target, sec)
-    if not hasattr(target, name):
-        raise SystemExit(f"--set {item}: no field {path!r}")
-    try:
-        value = json.loads(raw)
-    except json.JSONDecodeError:
-        value = raw
-    setattr(target, name, value)
 
 
 def main(argv=None) -> int:

@@ -30,6 +30,7 @@ from poseprobe_ros.core.novel_view_eval import (  # noqa: E402
     NovelViewEvalConfig, align_training_poses, evaluate_novel_views, identity_sim3, probe_from_world)
 from poseprobe_ros.core.scene.branch import SceneBranchConfig  # noqa: E402
 from poseprobe_ros.core.scene.stage import SceneStageConfig, run_scene_stage  # noqa: E402
+from config_overrides import apply_override  # noqa: E402
 
 DEFAULT_BAGS = [str(Path(__file__).resolve().parents[2] / "shared" / "bags" / b) for b in ("dtu_scan37_3view.mcap", "synth_box_3view.mcap")]
 
@@ -106,6 +107,8 @@ def scene_config(args) -> SceneBranchConfig:
     cfg = SceneBranchConfig(n_rays=args.n_rays, representation=args.representation)
     cfg.grid.resolution = args.grid_resolution
     cfg.losses.use_geo, cfg.losses.use_fea, cfg.losses.use_dist = not args.no_geo, not args.no_fea, not args.no_dist
+    for item in args.set:
+        apply_override(cfg, item)
     if args.c2f is not None:
         cfg.field.c2f_start, cfg.field.c2f_end = args.c2f
         cfg.grid.c2f_start, cfg.grid.c2f_end = args.c2f
@@ -128,6 +131,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--grid-resolution", type=int, default=128)
     for term in ("geo", "fea", "dist"):
         parser.add_argument(f"--no-{term}", action="store_true", help=f"ablation: switch L_{term} off")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                        help="override a SceneBranchConfig field, e.g. grid.view_dependent=false (repeatable)")
     parser.add_argument("--out", default=str(Path(__file__).with_name("results_scene.json")))
     parser.add_argument("--renders", default=str(Path(__file__).with_name("out_scene")))
     args = parser.parse_args(argv)
@@ -137,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     eval_cfg = NovelViewEvalConfig(test_time_steps=args.test_time_steps)
     results = {"machine": f"{platform.node()} {os.cpu_count()} cpu, torch {torch.__version__}, "
                           f"{threads} threads, load {os.getloadavg()[0]:.1f}", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-               "runs": []}
+               "overrides": args.set, "runs": []}
     for k, bag in enumerate(args.bags):
         tum = Path(args.poses_tum[k]) if args.poses_tum else None
         if tum is not None and tum.is_dir():

@@ -15,6 +15,8 @@ probe_node:
     render_period_s: 5.0  # least time between renders at the latest keyframe
     render_scale: 0.5  # live render resolution / keyframe resolution
     save_render_scale: 1.0  # ~/save renders/ resolution / view resolution
+    scene_budget_s: 120.0  # ~/train_scene: training budget of the scene model (s)
+    scene_downscale: 2  # ~/train_scene: scene model resolution = keyframes' / N
     pose_period_s: 0.5  # least time between pose re-publications inside a chunk
     mesh_period_s: 10.0  # least time between probe marker publications
     min_mask_fraction: 0.005  # probe area / image area for 'probe visible'

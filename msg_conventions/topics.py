@@ -29,6 +29,7 @@ RENDER_POSE = "~/render_pose"
 SRV_RESET = "~/reset"
 SRV_SAVE = "~/save"
 SRV_ADD_KEYFRAME = "~/add_keyframe"
+SRV_TRAIN_SCENE = "~/train_scene"
 
 # Message types of the capture topics (full rosbag2 names).
 IMAGE_TYPE = "sensor_msgs/msg/Image"

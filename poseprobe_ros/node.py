@@ -76,6 +76,8 @@ PARAMETERS: dict[str, _Param] = {
     "render_period_s": _Param("session", "render_period_s", "least time between renders at the latest keyframe"),
     "render_scale": _Param("session", "render_scale", "live render resolution / keyframe resolution"),
     "save_render_scale": _Param("session", "save_render_scale", "~/save renders/ resolution / view resolution"),
+    "scene_budget_s": _Param("session", "scene_budget_s", "~/train_scene: training budget of the scene model (s)"),
+    "scene_downscale": _Param("session", "scene_downscale", "~/train_scene: scene model resolution = keyframes' / N"),
     "pose_period_s": _Param("session", "pose_period_s", "least time between pose re-publications inside a chunk"),
     "mesh_period_s": _Param("session", "mesh_period_s", "least time between probe marker publications"),
     "min_mask_fraction": _Param("selection", "min_mask_fraction", "probe area / image area for 'probe visible'"),
@@ -183,6 +185,9 @@ class ProbeNode(Node):
         self.create_service(
             Trigger, topics.SRV_ADD_KEYFRAME, self._on_add_keyframe, callback_group=self._worker_group
         )
+        self.create_service(
+            Trigger, topics.SRV_TRAIN_SCENE, self._on_train_scene, callback_group=self._worker_group
+        )
         self.create_timer(0.1, self._on_poll, callback_group=self._timer_group)
         self.create_timer(
             float(self._values["diagnostics_period_s"]), self._on_diagnostics, callback_group=self._timer_group
@@ -286,6 +291,16 @@ class ProbeNode(Node):
             response.success, response.message = True, f"results written to {path}"
         except Exception as exc:
             response.success, response.message = False, f"save to {directory} failed: {exc}"
+        return response
+
+    def _on_train_scene(self, request, response):
+        budget = float(self.session.config.scene_budget_s)
+        try:
+            # matching, depth priors and renders come on top of the training budget
+            response.message = self.session.request_train_scene().result(timeout=2.0 * budget + 300.0)
+            response.success = True
+        except Exception as exc:
+            response.success, response.message = False, f"train_scene failed: {exc}"
         return response
 
     def _on_add_keyframe(self, request, response):

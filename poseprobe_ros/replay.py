@@ -145,7 +145,8 @@ def replay(bag_path: str | os.PathLike, out_dir: str | os.PathLike, options: Rep
                 why = status.last_rejection or status.last_problem or "no frame passed keyframe selection"
                 raise RegistrationError(f"{bag_path}: no keyframe could be registered ({why})")
             ground_truth = read_capture_bag(bag_path, topics).ground_truth  # only now, only for evaluation
-            session.request_save(out, ground_truth=ground_truth).result()
+            # With a scene stage to follow, renders/ come from it: the probe renders would be thrown away.
+            session.request_save(out, ground_truth=ground_truth, renders=options.scene_budget_s <= 0).result()
             keyframes = session.registered_keyframes()
         finally:
             session.stop(60.0)

@@ -49,6 +49,7 @@ class SessionState(str, enum.Enum):
     REFINING = "refining"
     IDLE = "idle"
     SAVING = "saving"
+    TRAINING_SCENE = "training_scene"
     ERROR = "error"
     STOPPED = "stopped"
 
@@ -81,6 +82,10 @@ class SessionConfig:
     """Live renders are made at this fraction of the keyframe's resolution (CPU cost grows with pixels)."""
     save_render_scale: float = 1.0
     """Renders written by save (results renders/) at this fraction of each view's resolution."""
+    scene_budget_s: float = 120.0
+    """~/train_scene: wall-clock budget (seconds) of the scene model's training on the registered keyframes."""
+    scene_downscale: int = 2
+    """~/train_scene: the scene model trains at 1/N of the keyframes' resolution (CPU cost grows with pixels)."""
     pose_period_s: float = 0.5
     """Least time between pose re-publications from inside a refinement chunk."""
     mesh_period_s: float = 10.0
@@ -110,6 +115,10 @@ class SessionConfig:
             raise ConfigError(f"refine_chunk_steps: {self.refine_chunk_steps}, expected >= 1")
         if self.queue_size < 1:
             raise ConfigError(f"queue_size: {self.queue_size}, expected >= 1")
+        if self.scene_budget_s <= 0:
+            raise ConfigError(f"scene_budget_s: {self.scene_budget_s}, expected > 0")
+        if self.scene_downscale < 1:
+            raise ConfigError(f"scene_downscale: {self.scene_downscale}, expected >= 1")
         for name in ("render_scale", "save_render_scale"):
             if not 0.05 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"{name}: {getattr(self, name)}, expected 0.05..1")
@@ -293,6 +302,7 @@ class ProbeSession:
         self._last_mesh = 0.0
         self._last_pose_pub = 0.0
         self._mesh_dirty = False
+        self._scene = None  # (trained SceneBranch, its training metrics) after ~/train_scene
         # Status fields (under the lock).
         self._state = SessionState.STARTING
         self._iteration = 0
@@ -431,12 +441,21 @@ class ProbeSession:
         """Forget keyframes and the model, clear errors; the Future resolves to a message."""
         return self._command("reset", None)
 
-    def request_save(self, directory: str | Path, ground_truth: Any = None) -> Future:
+    def request_save(self, directory: str | Path, ground_truth: Any = None, renders: bool = True) -> Future:
         """Write the results folder into `directory` (atomically), evaluated against `ground_truth` when given.
 
+        `renders=False` skips renders/ (a caller that writes its own, e.g. replay's scene stage).
         The Future resolves to the written path.
         """
-        return self._command("save", (Path(directory), ground_truth))
+        return self._command("save", (Path(directory), ground_truth, renders))
+
+    def request_train_scene(self) -> Future:
+        """Train the scene model on the registered keyframes (`scene_budget_s`); renders then come from it.
+
+        Blocks the worker for the budget (frames arriving meanwhile queue or are dropped, counted).
+        The Future resolves to a one-line summary; it fails with fewer than 2 registered keyframes.
+        """
+        return self._command("train_scene", None)
 
     def request_render(self, T_probe_camera: np.ndarray, stamp: Stamp) -> None:
         """Render at a pose (latest request wins) with the latest keyframe's intrinsics."""
@@ -643,6 +662,8 @@ class ProbeSession:
                 result = self._reset()
             elif name == "save":
                 result = self._save(*payload)
+            elif name == "train_scene":
+                result = self._train_scene()
             else:
                 raise PoseProbeError(f"unknown command {name!r}")
         except Exception as exc:
@@ -667,6 +688,7 @@ class ProbeSession:
             self._last_error = ""
             self._last_problem = ""
             self._last_rejection = ""
+            self._scene = None
             self._counters["resets"] += 1
         self._selector.reset()
         if self._pipeline is None:
@@ -839,9 +861,37 @@ class ProbeSession:
         kf = self._keyframes[-1]
         self._render(T_probe_camera, stamp, kf.frame.camera, kf.frame.frame_id, reason)
 
+    def _render_model(self, T_probe_camera: np.ndarray, camera: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+        """(rgb, depth) from the scene model once ~/train_scene made one, else the pipeline's probe render."""
+        T = np.asarray(T_probe_camera, dtype=np.float64)
+        if self._scene is not None:
+            return self._scene[0].render(T, camera)
+        return self._pipeline.render(T, camera)
+
+    def _train_scene(self) -> str:
+        from poseprobe_ros.core.scene.stage import SceneStageConfig, fit_scene
+
+        posed = self.registered_keyframes()
+        if len(posed) < 2:
+            raise RegistrationError(f"train_scene: needs at least 2 registered keyframes, have {len(posed)}")
+        self._set_state(SessionState.TRAINING_SCENE)
+        try:
+            cfg = SceneStageConfig(budget_s=self.config.scene_budget_s, downscale=self.config.scene_downscale,
+                                   device=self.config.device)
+            branch, metrics = fit_scene([f for f, _ in posed], [T for _, T in posed], cfg,
+                                        log=lambda text: self._log("info", text))
+        finally:
+            self._set_state(SessionState.IDLE)
+        metrics["keyframes"] = len(posed)
+        self._scene = (branch, metrics)
+        self._render_latest()
+        return (f"scene model trained on {len(posed)} keyframes: {metrics['train_steps']} steps in "
+                f"{metrics['train_wall_s']:.0f} s at {metrics['resolution'][0]}x{metrics['resolution'][1]}; "
+                "renders now come from it")
+
     def _render(self, T: np.ndarray, stamp: Stamp, camera: CameraIntrinsics, frame_id: str, reason: str) -> None:
         cam = scaled_camera(camera, self.config.render_scale)
-        rgb, depth = self._pipeline.render(np.asarray(T, dtype=np.float64), cam)
+        rgb, depth = self._render_model(T, cam)
         self._outputs.publish_render(
             RenderOutput(stamp, np.asarray(T), np.asarray(rgb), np.asarray(depth, np.float32), cam, frame_id, reason)
         )
@@ -864,7 +914,7 @@ class ProbeSession:
         return [(k.frame, np.asarray(k.estimate.T_probe_camera, dtype=np.float64)) for k in self._keyframes
                 if k.estimate is not None and k.estimate.registered]
 
-    def _save(self, directory: Path, ground_truth: Any) -> Path:
+    def _save(self, directory: Path, ground_truth: Any, renders: bool = True) -> Path:
         """results.py's poses_tum.txt / metrics.json / probe_mesh.ply, then renders/ (swapped in whole)."""
         from poseprobe_ros import results as results_io
 
@@ -885,8 +935,11 @@ class ProbeSession:
                     "counters": status.counters,
                 },
             }
+            if self._scene is not None:
+                extra["scene"] = {k: v for k, v in self._scene[1].items() if k != "final_losses"}
             results_io.write_results(directory, self._pipeline, ground_truth=ground_truth, extra=extra)
-            self._write_renders(directory, ground_truth)
+            if renders:
+                self._write_renders(directory, ground_truth)
         finally:
             self._set_state(SessionState.IDLE if self._keyframes else SessionState.WAITING)
         self._log("info", f"results written to {directory}")
@@ -905,7 +958,7 @@ class ProbeSession:
             posed = [(k, k.estimate) for k in self._keyframes if k.estimate is not None and k.estimate.registered]
             for kf, est in posed:
                 cam = scaled_camera(kf.frame.camera, scale)
-                rgb, depth = self._pipeline.render(np.asarray(est.T_probe_camera, dtype=np.float64), cam)
+                rgb, depth = self._render_model(est.T_probe_camera, cam)
                 reference = kf.frame.rgb if scale == 1.0 else None
                 write_view(tmp, f"keyframe_{kf.index:02d}_{kf.frame.stamp.to_tum()}", rgb, depth, reference)
             eval_views = list(getattr(ground_truth, "eval_views", None) or [])
@@ -924,7 +977,7 @@ class ProbeSession:
                     T_probe_camera[:3, :3] = R.T @ T_wc[:3, :3]
                     T_probe_camera[:3, 3] = R.T @ (T_wc[:3, 3] - t) / sc
                     cam = scaled_camera(view.camera, scale)
-                    rgb, depth = self._pipeline.render(T_probe_camera, cam)
+                    rgb, depth = self._render_model(T_probe_camera, cam)
                     write_view(tmp, f"eval_{i:02d}_{view.stamp.to_tum()}", rgb, depth, view.rgb if scale == 1.0 else None)
             final = directory / "renders"
             old = directory / f".renders.old.{time.monotonic_ns()}"

@@ -80,7 +80,13 @@ class ScriptedPipeline:
         self.thread_ids.add(threading.get_ident())
         return np.zeros((camera.height, camera.width, 3), np.uint8), np.ones((camera.height, camera.width), np.float32)
 
-    def probe_mesh(self):
+    half_extents = [0.1, 0.1, 0.1]
+    config = None
+
+    def stage_times(self):
+        return {}
+
+    def probe_mesh(self, resolution=None):
         return np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0]]), np.array([[0, 1, 2]])
 
     def reset(self):
@@ -390,5 +396,51 @@ def test_views_mode_probe_not_visible_reported_not_a_keyframe():
         feed(s, make_msgs(1, mask_box=(10, 11, 10, 11)))  # 1 probe pixel of 3072
         assert wait_for(lambda: s.status().counters["bad_input_probe_not_visible"] == 1)
         assert s.wait_until_settled(10) and s.status().keyframes == 0
+    finally:
+        s.stop(5)
+
+
+def test_train_scene_serves_scene_model_renders(tmp_path):
+    """~/train_scene: the scene model trains on the registered keyframes; renders and save then come from it."""
+    import json
+
+    s, rec, st = _three_frames(ScriptedPipeline())
+    try:
+        s.update_config(scene_budget_s=2.0, scene_downscale=1)
+        message = s.request_train_scene().result(timeout=180)
+        assert "scene model trained on 3 keyframes" in message
+        assert s.status().state == SessionState.IDLE.value
+        n = len(rec.renders)
+        s.request_render(np.eye(4), Stamp(9, 0))
+        assert wait_for(lambda: len(rec.renders) > n, 30)
+        render = rec.renders[-1]
+        assert render.reason == "request"
+        # the scripted pipeline renders black; the scene model renders its learned colours
+        assert render.rgb.mean() > 5 and np.isfinite(render.depth).all()
+        out = s.request_save(tmp_path / "results").result(timeout=120)
+        metrics = json.loads((out / "metrics.json").read_text())
+        assert metrics["scene"]["keyframes"] == 3 and metrics["scene"]["train_steps"] > 0
+        assert any(p.name.endswith("_depth.npy") for p in (out / "renders").iterdir())
+    finally:
+        s.stop(5)
+
+
+def test_train_scene_needs_two_registered_keyframes():
+    s, rec, _ = session()
+    try:
+        feed(s, make_msgs(0))
+        assert s.wait_until_settled(20)
+        with pytest.raises(RegistrationError, match="at least 2 registered keyframes"):
+            s.request_train_scene().result(timeout=30)
+        assert s.worker_alive
+    finally:
+        s.stop(5)
+
+
+def test_save_can_leave_renders_to_the_caller(tmp_path):
+    s, rec, st = _three_frames(ScriptedPipeline())
+    try:
+        out = s.request_save(tmp_path / "results", renders=False).result(timeout=60)
+        assert (out / "metrics.json").exists() and not (out / "renders").exists()
     finally:
         s.stop(5)

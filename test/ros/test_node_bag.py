@@ -180,6 +180,20 @@ def test_bag_through_node_poses_renders_accuracy_and_sigterm(dds, tmp_path):
         assert [line.split()[0] for line in lines] == [s.to_tum() for s in stamps]
         assert (out_dir / "metrics.json").is_file() and (out_dir / "probe_mesh.ply").is_file()
         assert len(list((out_dir / "renders").glob("keyframe_*_rgb.png"))) == len(stamps)
+
+        # ~/train_scene: the scene model trains (tiny budget here) and the next render comes from it.
+        def number(name, value, kind=ParameterType.PARAMETER_DOUBLE):
+            field = "double_value" if kind == ParameterType.PARAMETER_DOUBLE else "integer_value"
+            return Parameter(name=name, value=ParameterValue(type=kind, **{field: value}))
+
+        reply = call(node.create_client(SetParameters, "/probe_node/set_parameters"), SetParameters.Request(
+            parameters=[number("scene_budget_s", 2.0), number("scene_downscale", 4, ParameterType.PARAMETER_INTEGER)]))
+        assert all(r.successful for r in reply.results), [r.reason for r in reply.results]
+        with listener.lock:
+            n_images = len(listener.images)
+        trained = call(node.create_client(Trigger, "/probe_node/train_scene"), Trigger.Request(), timeout=300.0)
+        assert trained.success and "scene model trained on 3 keyframes" in trained.message, trained.message
+        assert rosutil.spin_until(executor, lambda: len(listener.images) > n_images, 30), rosutil.tail(node_log)
     finally:
         code = rosutil.stop(proc, signal.SIGTERM, timeout=60)
     log = node_log.read_text()

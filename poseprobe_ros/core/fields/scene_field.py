@@ -109,6 +109,9 @@ class SceneGridFieldConfig:
     """Pre-activation density offset: initial alpha ~1 % per sample (DVGO's small alpha_init)."""
     grid_lr: float = 0.1
     """Adam learning rate of the voxel grids (paper: 0.1)."""
+    view_dependent: bool = False
+    """Feed the view direction to the colour MLP. With 3 views, view-dependent colour lets the field
+    paint each view's pixels on wrong geometry; off is the few-view choice (see scene/README.md)."""
 
 
 class SceneGridField(nn.Module):
@@ -124,8 +127,9 @@ class SceneGridField(nn.Module):
         nn.init.uniform_(self.feature_grid, -1e-2, 1e-2)
         self.pos_encoding = PositionalEncoding(3, c.n_freq_pos)
         self.dir_encoding = PositionalEncoding(3, c.n_freq_dir)
+        dir_dim = self.dir_encoding.out_dim if c.view_dependent else 0
         self.color_mlp = nn.Sequential(
-            nn.Linear(c.feature_dim + self.pos_encoding.out_dim + self.dir_encoding.out_dim, c.color_width),
+            nn.Linear(c.feature_dim + self.pos_encoding.out_dim + dir_dim, c.color_width),
             nn.ReLU(inplace=True), nn.Linear(c.color_width, c.color_width), nn.ReLU(inplace=True),
             nn.Linear(c.color_width, 3))
         self.set_progress(0.0)
@@ -153,11 +157,32 @@ class SceneGridField(nn.Module):
         sigma = nn.functional.softplus(self._interp(self.density_grid, points)[:, 0] + self.config.density_bias)
         return sigma, points
 
+    def total_variation(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Squared forward differences (density, features) of the voxels holding contracted `points` [N,3].
+
+        Only the voxels this step's rays touch are regularised (the ones the photometric loss moves):
+        a full-grid TV costs as much as the whole step on a CPU (measured, scene/README.md).
+        Returns (mean density TV, mean feature TV per channel), each a scalar.
+        """
+        n = self.config.resolution
+        idx = ((points.detach() / 2.0 + 1.0) * 0.5 * (n - 1)).floor().long().clamp(0, n - 2)  # [N,3] (x,y,z)
+        # grid layout [1,C,D,H,W] = [1,C,z,y,x]
+        flat = torch.unique((idx[:, 2] * n + idx[:, 1]) * n + idx[:, 0])  # [M] (1-D unique: 10x cheaper than rows)
+        steps = (1, n, n * n)  # +x, +y, +z in the flattened volume
+        dens = self.density_grid.reshape(-1)
+        feat = self.feature_grid.reshape(self.config.feature_dim, -1)
+        tv_d = sum(((dens[flat + s] - dens[flat]) ** 2).mean() for s in steps) / 3.0
+        tv_f = sum(((feat[:, flat + s] - feat[:, flat]) ** 2).mean() for s in steps) / 3.0
+        return tv_d, tv_f
+
     def forward(self, points: torch.Tensor, dirs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """sigma [N] and rgb [N,3] in [0,1] for contracted points [N,3] and unit directions [N,3]."""
         if points.shape[-1] != 3 or dirs.shape != points.shape:
             raise ValueError(f"points/dirs must both be [N,3], got {tuple(points.shape)} / {tuple(dirs.shape)}")
         sigma, _ = self.density(points)
         feat = self._interp(self.feature_grid, points)  # [N,F]
-        x = torch.cat([feat, self.pos_encoding(points / 2.0), self.dir_encoding(dirs)], dim=-1)
+        parts = [feat, self.pos_encoding(points / 2.0)]
+        if self.config.view_dependent:
+            parts.append(self.dir_encoding(dirs))
+        x = torch.cat(parts, dim=-1)
         return sigma, torch.sigmoid(self.color_mlp(x))

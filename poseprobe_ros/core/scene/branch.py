@@ -23,9 +23,10 @@ from ..fields.scene_field import SceneField, SceneFieldConfig, SceneGridField, S
 from ..geometry.camera import camera_rays, project, undistort_image, undistort_uv
 from ..losses.distortion import distortion_loss
 from ..losses.feature import feature_metric_loss
+from ..losses.ray_depth import ray_depth_loss, triangulate_ray_pairs
 from ..losses.scene_geometric import scene_projection_loss
 from ..types import CameraIntrinsics, Frame
-from .sampling import SamplingConfig, opacity_before, render_rays, scene_scale
+from .sampling import SamplingConfig, opacity_before, render_rays, s_to_t, scene_scale
 
 PoseFn = Callable[[int], torch.Tensor]
 
@@ -41,6 +42,9 @@ class SceneLoss(Enum):
     GEO_SCE = "scene_geo"
     FEA = "scene_fea"
     DIST = "scene_dist"
+    TV = "scene_tv"
+    DEPTH = "scene_depth"
+    DEPTH_MVS = "scene_depth_mvs"
 
 
 @dataclass
@@ -63,14 +67,37 @@ class SceneLossConfig:
     """Ablation switch for L_Dist."""
     huber_delta: float = 1.0
     """Huber transition of rho in eq:geo-dis, pixels."""
+    tv_weight: float = 1e-3
+    """Total variation of the density grid at the voxels the rays touch (not in the paper: a few-view
+    smoothness prior for the voxel-grid field, which the paper's MLP gets from its architecture)."""
+    tv_feature_weight: float = 1e-2
+    """Total variation of the feature grid, same voxels."""
+    use_tv: bool = True
+    """Ablation switch for the TV terms (grid field only; inactive while both weights are 0)."""
+    depth_weight: float = 1.0
+    """Sparse depth prior on matched rays (losses/ray_depth.py, DS-NeRF; not in the paper)."""
+    use_depth: bool = True
+    """Ablation switch for the depth prior (inactive while its weight is 0)."""
+    mvs_depth_weight: float = 1.0
+    """Dense depth prior from plane-sweep stereo (scene/plane_sweep.py, `set_depth_priors`); not in the paper."""
+    use_mvs_depth: bool = True
+    """Ablation switch for the dense depth prior (inactive while its weight is 0 or no priors are set)."""
+    depth_sigma_rel: float = 0.03
+    """Width of the depth prior's target distribution, as a fraction of the triangulated depth."""
+    depth_max_gap_px: float = 2.0
+    """A match gives a depth only if its two rays pass within this many pixels (at that depth)."""
 
     def weight(self, term: SceneLoss) -> float:
         return {SceneLoss.RGB: self.rgb_weight, SceneLoss.GEO_SCE: self.geo_weight,
-                SceneLoss.FEA: self.fea_weight, SceneLoss.DIST: self.dist_weight}[term]
+                SceneLoss.FEA: self.fea_weight, SceneLoss.DIST: self.dist_weight, SceneLoss.TV: self.tv_weight,
+                SceneLoss.DEPTH: self.depth_weight, SceneLoss.DEPTH_MVS: self.mvs_depth_weight}[term]
 
     def enabled(self, term: SceneLoss) -> bool:
         return {SceneLoss.RGB: True, SceneLoss.GEO_SCE: self.use_geo,
-                SceneLoss.FEA: self.use_fea, SceneLoss.DIST: self.use_dist}[term]
+                SceneLoss.FEA: self.use_fea, SceneLoss.DIST: self.use_dist,
+                SceneLoss.TV: self.use_tv and (self.tv_weight > 0 or self.tv_feature_weight > 0),
+                SceneLoss.DEPTH: self.use_depth and self.depth_weight > 0,
+                SceneLoss.DEPTH_MVS: self.use_mvs_depth and self.mvs_depth_weight > 0}[term]
 
 
 @dataclass
@@ -93,8 +120,8 @@ class SceneBranchConfig:
     """Poses receive gradients only in this first fraction of training (paper: 30 %)."""
     n_rays: int = 1024
     """Random pixel rays per step (paper: 1024)."""
-    n_match_rays: int = 128
-    """Matched pairs per step for L_GeoSce (each renders two rays)."""
+    n_match_rays: int = 256
+    """Matched pairs per step for L_GeoSce and the match depth prior (each renders two rays)."""
     n_feature_rays: int = 256
     """Photometric rays per step reused for L_Fea (reprojected into another view)."""
     match_ransac_px: float = 2.0
@@ -120,6 +147,7 @@ class _View:
     width: int
     height: int
     features: list[torch.Tensor] | None = None  # XFeat maps, computed on first use
+    prior_depth: torch.Tensor | None = None  # [H,W] camera z (probe units) from plane sweep, 0 = none
 
 
 @dataclass
@@ -191,6 +219,16 @@ class SceneBranch:
                 torch.as_tensor(uv_a, dtype=torch.float32, device=self.device),
                 torch.as_tensor(uv_b, dtype=torch.float32, device=self.device),
                 torch.as_tensor(conf, dtype=torch.float32, device=self.device)))
+
+    def set_depth_priors(self, priors: dict[int, np.ndarray]) -> None:
+        """Dense depth priors {index: [H,W] camera z in probe units, 0 where unknown} of undistorted views."""
+        for index, depth in priors.items():
+            v = self.views.get(index)
+            if v is None:
+                raise SceneBranchError(f"depth prior for view {index}: add the view first")
+            if depth.shape != (v.height, v.width):
+                raise SceneBranchError(f"depth prior for view {index}: shape {depth.shape} != {(v.height, v.width)}")
+            v.prior_depth = torch.as_tensor(np.nan_to_num(depth), dtype=torch.float32, device=self.device)
 
     def _epipolar_inliers(self, uv_a: np.ndarray, uv_b: np.ndarray) -> np.ndarray:
         """Boolean [M]: matches consistent with one fundamental matrix (scene matches are fragile)."""
@@ -274,7 +312,7 @@ class SceneBranch:
         n_photo = int(per_view.sum())
 
         # 2. Matched pairs for L_GeoSce: both ends rendered in the same batch.
-        use_geo = c.losses.use_geo and self.matches and len(indices) > 1
+        use_geo = (c.losses.use_geo or c.losses.enabled(SceneLoss.DEPTH)) and self.matches and len(indices) > 1
         pair_info = []
         if use_geo:
             for pm, n in zip(self.matches, self._split(c.n_match_rays, [len(m.confidence) for m in self.matches])):
@@ -294,11 +332,23 @@ class SceneBranch:
         losses[SceneLoss.RGB] = c.losses.rgb_weight * ((out.rgb - target) ** 2).mean()
         if c.losses.use_dist:
             losses[SceneLoss.DIST] = c.losses.dist_weight * distortion_loss(out.weights, out.s_edges)
+        if c.losses.enabled(SceneLoss.TV) and isinstance(self.field, SceneGridField):
+            tv_d, tv_f = self.field.total_variation(out.points.reshape(-1, 3))
+            losses[SceneLoss.TV] = c.losses.tv_weight * tv_d + c.losses.tv_feature_weight * tv_f
         all_dirs = torch.cat(dirs)
         all_origins = torch.cat(origins)
         surface = all_origins + out.depth[:, None] * all_dirs  # [R,3] normalised units
 
-        if use_geo and pair_info:
+        if c.losses.enabled(SceneLoss.DEPTH_MVS):
+            term = self._mvs_depth_prior(indices, per_view, torch.cat(ray_uv)[:n_photo], all_dirs[:n_photo],
+                                         out.weights[:n_photo], out.s_edges[:n_photo], poses, scale)
+            if term is not None:
+                losses[SceneLoss.DEPTH_MVS] = c.losses.mvs_depth_weight * term
+        if c.losses.enabled(SceneLoss.DEPTH) and pair_info:
+            t_mid = s_to_t(0.5 * (out.s_edges[:, 1:] + out.s_edges[:, :-1]), c.sampling)  # [R,S]
+            losses[SceneLoss.DEPTH] = c.losses.depth_weight * self._depth_prior(
+                pair_info, all_origins[n_photo:], all_dirs[n_photo:], out.weights[n_photo:], t_mid[n_photo:])
+        if c.losses.use_geo and pair_info:
             losses[SceneLoss.GEO_SCE] = c.losses.geo_weight * self._geo_loss(
                 pair_info, surface[n_photo:], out.opacity[n_photo:].detach(), poses, scale)
         if c.losses.use_fea and len(indices) > 1:
@@ -339,6 +389,46 @@ class SceneBranch:
             total = total + term * n
             weight += n
         return total / max(weight, 1.0)
+
+    def _mvs_depth_prior(self, indices, per_view, uv, dirs, weights, s_edges, poses, scale):
+        """losses/ray_depth.py on the photometric rays that have a plane-sweep depth (None if no view has priors)."""
+        targets, have_any = [], False
+        offset = 0
+        for i, n in zip(indices, per_view):
+            n = int(n)
+            v = self.views[i]
+            if v.prior_depth is None:
+                targets.append(torch.zeros(n, device=self.device))
+            else:
+                have_any = True
+                px = uv[offset: offset + n].long()
+                z = v.prior_depth[px[:, 1], px[:, 0]]  # camera z, probe units
+                cos = (dirs[offset: offset + n] @ poses[i][:3, 2].detach())  # ray vs optical axis
+                targets.append(z / cos.clamp_min(1e-6) * scale)  # distance along the ray, normalised
+            offset += n
+        if not have_any:
+            return None
+        target = torch.cat(targets)
+        t_mid = s_to_t(0.5 * (s_edges[:, 1:] + s_edges[:, :-1]), self.config.sampling)
+        return ray_depth_loss(weights, t_mid, target, target > 0, self.config.losses.depth_sigma_rel)
+
+    def _depth_prior(self, pair_info, origins: torch.Tensor, dirs: torch.Tensor, weights: torch.Tensor,
+                     t_mid: torch.Tensor) -> torch.Tensor:
+        """losses/ray_depth.py on the matched rays (a then b per pair), depths triangulated from the current poses."""
+        c = self.config
+        targets, valid = [], []
+        offset = 0
+        for pm, _, n in pair_info:
+            a, b = slice(offset, offset + n), slice(offset + n, offset + 2 * n)
+            offset += 2 * n
+            with torch.no_grad():
+                t_a, t_b, gap = triangulate_ray_pairs(origins[a], dirs[a], origins[b], dirs[b])
+                f = 0.5 * float(self.views[pm.index_a].K[0, 0] + self.views[pm.index_b].K[0, 0])
+                near = c.sampling.near
+                ok = (t_a > near) & (t_b > near) & (gap * f < c.losses.depth_max_gap_px * torch.minimum(t_a, t_b))
+            targets += [t_a, t_b]
+            valid += [ok, ok]
+        return ray_depth_loss(weights, t_mid, torch.cat(targets), torch.cat(valid), c.losses.depth_sigma_rel)
 
     def _features(self, index: int) -> list[torch.Tensor]:
         v = self.views[index]

@@ -91,6 +91,7 @@ class RenderOutput:
     opacity: torch.Tensor  # [R] accumulated alpha
     weights: torch.Tensor  # [R,S] compositing weights w_i
     s_edges: torch.Tensor  # [R,S+1] interval edges in s
+    points: torch.Tensor | None = None  # [R,S,3] contracted sample points (for grid regularisers)
 
 
 def composite_weights(sigma: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
@@ -117,7 +118,8 @@ def render_rays(field, origins_n: torch.Tensor, dirs: torch.Tensor, config: Samp
     t_mid = 0.5 * (t_edges[:, 1:] + t_edges[:, :-1])  # [R,S]
     points = origins_n[:, None, :] + t_mid[..., None] * dirs[:, None, :]  # [R,S,3]
     dirs_s = dirs[:, None, :].expand_as(points)  # [R,S,3]
-    sigma, rgb = field(contract(points).reshape(-1, 3), dirs_s.reshape(-1, 3))
+    points_c = contract(points)  # [R,S,3]
+    sigma, rgb = field(points_c.reshape(-1, 3), dirs_s.reshape(-1, 3))
     sigma = sigma.reshape(n_rays, -1)  # [R,S]
     rgb = rgb.reshape(n_rays, -1, 3)  # [R,S,3]
     if config.contracted_deltas:
@@ -128,7 +130,7 @@ def render_rays(field, origins_n: torch.Tensor, dirs: torch.Tensor, config: Samp
     w = composite_weights(sigma, delta)
     opacity = w.sum(-1)
     depth = (w * t_mid).sum(-1) / opacity.clamp_min(1e-6)
-    return RenderOutput((w[..., None] * rgb).sum(1), depth, opacity, w, s_edges)
+    return RenderOutput((w[..., None] * rgb).sum(1), depth, opacity, w, s_edges, points_c)
 
 
 def opacity_before(field, origins_n: torch.Tensor, dirs: torch.Tensor, t_stop: torch.Tensor,

@@ -17,6 +17,7 @@ from ..novel_view_eval import NovelViewEvalConfig, align_training_poses, evaluat
 from ..types import EvalView, Frame, GroundTruth
 from .branch import SceneBranchConfig
 from .metrics import psnr
+from .plane_sweep import PlaneSweepConfig, plane_sweep_priors
 from .renders import RenderRequest, write_renders
 from .train import downscale_frame, train_scene
 
@@ -27,6 +28,8 @@ class SceneStageConfig:
 
     budget_s: float = 300.0
     """Training wall-clock budget (seconds); the step count is calibrated to it."""
+    max_steps: int | None = None
+    """A fixed number of training steps instead of the budget (reproducible runs and tests)."""
     downscale: int = 1
     """Train and render at 1/downscale of the keyframes' resolution (CPU cost grows with pixels)."""
     branch: SceneBranchConfig = field(default_factory=lambda: SceneBranchConfig(n_rays=512))
@@ -34,6 +37,14 @@ class SceneStageConfig:
     evaluation: NovelViewEvalConfig = field(default_factory=NovelViewEvalConfig)
     scene_matches: bool = True
     """Full-image matches for L_GeoSce (core/init/matching.py)."""
+    refine_poses: bool = True
+    """Refine the keyframe poses jointly with the scene (paper: poses optimised in the first 30 % of training,
+    `branch.pose_fraction`); the first keyframe stays fixed (it holds the probe frame's gauge)."""
+    pose_lr: float = 1e-3
+    """Adam learning rate of the pose deltas (paper: 1e-3 decayed to 1e-4)."""
+    depth_priors: bool = True
+    """Plane-sweep depth priors of the keyframes (scene/plane_sweep.py) for the branch's dense depth term."""
+    plane_sweep: PlaneSweepConfig = field(default_factory=PlaneSweepConfig)
     device: str = "cpu"
 
 
@@ -50,6 +61,40 @@ def full_image_matches(frames: Sequence[Frame], device: str = "cpu") -> tuple[li
     return out, f"{sum(len(m[2]) for m in out)} scene matches over {len(out)} pairs"
 
 
+def sweep_range(frames: Sequence[Frame], poses: Sequence[np.ndarray], matches) -> tuple[float, float]:
+    """Camera-depth range to sweep: the triangulated matches' 2-98 % depths, widened; else 0.3-3x the camera distance."""
+    from ..geometry.camera import undistort_uv
+    from ..optim.bundle_adjust import triangulate_midpoints
+
+    z = []
+    for a, b, m in matches:
+        if len(m.uv_a) == 0:
+            continue
+        ka, kb = frames[a].camera, frames[b].camera
+        X, _ = triangulate_midpoints(poses[a], np.asarray(ka.K), undistort_uv(np.asarray(m.uv_a, float), ka),
+                                     poses[b], np.asarray(kb.K), undistort_uv(np.asarray(m.uv_b, float), kb))
+        for i in (a, b):
+            Xc = (np.linalg.inv(poses[i]) @ np.c_[X, np.ones(len(X))].T)[2]
+            z.append(Xc[Xc > 0])
+    z = np.concatenate(z) if z else np.zeros(0)
+    if len(z) >= 16:
+        return float(np.percentile(z, 2) * 0.8), float(np.percentile(z, 98) * 1.25)
+    dist = float(np.mean([np.linalg.norm(np.asarray(T)[:3, 3]) for T in poses]))
+    return 0.3 * dist, 3.0 * dist
+
+
+def keyframe_depth_priors(frames: Sequence[Frame], poses: Sequence[np.ndarray], matches,
+                          config: PlaneSweepConfig) -> tuple[dict[int, np.ndarray], str]:
+    """{index: plane-sweep camera-depth map (0 = unknown)} of the keyframes and a one-line note."""
+    from ..geometry.camera import undistort_image
+
+    z_range = sweep_range(frames, poses, matches)
+    images = [undistort_image(f.rgb, f.camera) for f in frames]
+    priors = plane_sweep_priors(images, [np.asarray(f.camera.K) for f in frames], poses, z_range, config)
+    share = ", ".join(f"{p.valid.mean() * 100:.0f}%" for p in priors)
+    return {i: p.depth for i, p in enumerate(priors)}, f"plane-sweep depth on {share} of the pixels (z {z_range[0]:.2f}-{z_range[1]:.2f})"
+
+
 def _downscaled_eval_views(views: Sequence[EvalView], factor: int) -> list[EvalView]:
     if factor == 1:
         return list(views)
@@ -58,6 +103,68 @@ def _downscaled_eval_views(views: Sequence[EvalView], factor: int) -> list[EvalV
         f = downscale_frame(Frame(ev.stamp, ev.rgb, np.zeros(ev.rgb.shape[:2], bool), ev.camera), factor)
         out.append(replace(ev, rgb=f.rgb, camera=f.camera))
     return out
+
+
+def fit_scene(frames: Sequence[Frame], poses: Sequence[np.ndarray], config: SceneStageConfig | None = None,
+              log: Callable[[str], None] | None = None) -> tuple[object, dict]:
+    """Train the scene branch on (frames, T_probe_camera poses): full-image matches, depth priors, budget.
+
+    Returns the trained SceneBranch (render it at any pose and camera) and the training metrics
+    {"budget_s", "train_wall_s", "train_steps", "ms_per_step", "resolution", "matches", "final_losses"}.
+    """
+    cfg = config or SceneStageConfig()
+    say = log or (lambda s: None)
+    frames = [downscale_frame(f, cfg.downscale) for f in frames]
+    poses = [np.asarray(T, dtype=np.float64) for T in poses]
+    matches, note = full_image_matches(frames, cfg.device) if cfg.scene_matches else ([], "L_GeoSce off")
+    say(f"scene stage: {len(frames)} views {frames[0].camera.width}x{frames[0].camera.height}, {note}")
+    priors = None
+    if cfg.depth_priors and len(frames) > 1:
+        t_sweep = time.perf_counter()
+        priors, sweep_note = keyframe_depth_priors(frames, poses, matches, cfg.plane_sweep)
+        note += f"; {sweep_note} in {time.perf_counter() - t_sweep:.1f} s"
+        say(f"scene stage: {sweep_note}")
+    pose_fn, deltas = _pose_deltas(poses, cfg.device) if cfg.refine_poses else (poses, None)
+    branch, stats = train_scene(frames, pose_fn, replace(cfg.branch, device=cfg.device), budget_s=cfg.budget_s,
+                                matches=matches, depth_priors=priors, pose_parameters=deltas, pose_lr=cfg.pose_lr,
+                                max_steps=cfg.max_steps, log=say)
+    metrics: dict = {"budget_s": cfg.budget_s, "train_wall_s": stats.wall_s, "train_steps": stats.steps,
+                     "ms_per_step": stats.step_s * 1e3, "resolution": [frames[0].camera.width, frames[0].camera.height],
+                     "matches": note, "final_losses": stats.final_losses}
+    refined = poses[:1] + [pose_fn(i).detach().double().cpu().numpy() for i in range(1, len(poses))] if deltas else poses
+    metrics["poses_refined"] = cfg.refine_poses
+    metrics["pose_change_deg"] = [_rotation_deg(a, b) for a, b in zip(poses, refined)]
+    metrics["T_probe_camera"] = [np.asarray(T).tolist() for T in refined]
+    return branch, metrics
+
+
+def _pose_error(frames: Sequence[Frame], poses, ground_truth: GroundTruth) -> dict | None:
+    """Mean rotation (deg) / translation (x100) error after Umeyama Sim(3), or None without ground truth."""
+    from ..evaluation import evaluate_poses
+
+    ev = evaluate_poses([(f.stamp, np.asarray(T)) for f, T in zip(frames, poses)], ground_truth)
+    e = None if ev is None else ev.by_alignment.get("umeyama")
+    return None if e is None else {"rot_deg": e.mean_rot_deg, "trans_x100": e.mean_trans_x100}
+
+
+def _pose_deltas(poses: Sequence[np.ndarray], device: str):
+    """pose_fn(i) = T_i @ se3_exp(xi_i) with xi_0 fixed at 0, and the trainable [6] deltas of views 1.."""
+    import torch
+
+    from ..geometry.se3 import se3_exp
+
+    base = [torch.as_tensor(np.asarray(T), dtype=torch.float32, device=device) for T in poses]
+    deltas = [torch.zeros(6, device=device, requires_grad=True) for _ in poses[1:]]
+
+    def pose_fn(index: int):
+        return base[index] if index == 0 else base[index] @ se3_exp(deltas[index - 1])
+
+    return pose_fn, deltas
+
+
+def _rotation_deg(a: np.ndarray, b: np.ndarray) -> float:
+    R = np.asarray(a)[:3, :3].T @ np.asarray(b)[:3, :3]
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
 
 
 def run_scene_stage(frames: Sequence[Frame], poses: Sequence[np.ndarray], out_dir: str | Path,
@@ -76,16 +183,13 @@ def run_scene_stage(frames: Sequence[Frame], poses: Sequence[np.ndarray], out_di
         "novel_view" (or None with "novel_view_reason")} and the trained SceneBranch.
     """
     cfg = config or SceneStageConfig()
-    say = log or (lambda s: None)
     t0 = time.perf_counter()
+    branch, metrics = fit_scene(frames, poses, cfg, log)
+    if ground_truth is not None and cfg.refine_poses:
+        metrics["pose_error"] = {"before_scene": _pose_error(frames, poses, ground_truth),
+                                 "after_scene": _pose_error(frames, metrics["T_probe_camera"], ground_truth)}
     frames = [downscale_frame(f, cfg.downscale) for f in frames]
-    poses = [np.asarray(T, dtype=np.float64) for T in poses]
-    matches, note = full_image_matches(frames, cfg.device) if cfg.scene_matches else ([], "L_GeoSce off")
-    say(f"scene stage: {len(frames)} views {frames[0].camera.width}x{frames[0].camera.height}, {note}")
-    branch, stats = train_scene(frames, poses, replace(cfg.branch, device=cfg.device), budget_s=cfg.budget_s, matches=matches, log=say)
-    metrics: dict = {"budget_s": cfg.budget_s, "train_wall_s": stats.wall_s, "train_steps": stats.steps,
-                     "ms_per_step": stats.step_s * 1e3, "resolution": [frames[0].camera.width, frames[0].camera.height],
-                     "matches": note, "final_losses": stats.final_losses}
+    poses = [np.asarray(T, dtype=np.float64) for T in metrics["T_probe_camera"]]  # refined, when refined
     keyframes, train_psnr = [], []
     for i, f in enumerate(frames):
         rgb, _ = branch.render(poses[i], f.camera)

@@ -51,6 +51,7 @@ def train_scene(frames: Sequence[Frame], poses, config: SceneBranchConfig | None
                 budget_s: float = 600.0, matches: Sequence[tuple[int, int, object]] | None = None,
                 pose_parameters: Sequence[torch.Tensor] | None = None, pose_lr: float = 1e-3,
                 max_steps: int | None = None, calibrate_steps: int = 8,
+                depth_priors: dict[int, np.ndarray] | None = None,
                 log: Callable[[str], None] | None = None, log_every: int = 200) -> tuple[SceneBranch, SceneTrainStats]:
     """Train the scene branch on `frames` within `budget_s` seconds.
 
@@ -61,6 +62,7 @@ def train_scene(frames: Sequence[Frame], poses, config: SceneBranchConfig | None
             the first `calibrate_steps` steps) unless `max_steps` is given.
         matches: (index_a, index_b, Matches) full-image matches for L_GeoSce.
         pose_parameters: tensors behind a pose_fn, refined in the first pose_fraction.
+        depth_priors: {view index: [H,W] camera z of the undistorted view, 0 = unknown} (plane sweep).
     Returns:
         the trained branch and its stats.
     """
@@ -74,6 +76,8 @@ def train_scene(frames: Sequence[Frame], poses, config: SceneBranchConfig | None
         branch.add_view(i, frame)
     if matches:
         branch.set_matches(matches)
+    if depth_priors:
+        branch.set_depth_priors(depth_priors)
     groups = branch.parameter_groups()
     if pose_parameters:
         groups.append({"name": "poses", "params": list(pose_parameters), "lr": pose_lr})

@@ -13,10 +13,10 @@ def test_stage_trains_renders_and_scores(synth_views, tmp_path):
     _, _, bag = synth_views
     frames = bag.frames
     poses = [np.asarray(bag.ground_truth.T_world_camera[f.stamp]) for f in frames]
-    cfg = SceneStageConfig(budget_s=25.0, downscale=8, scene_matches=False,
+    cfg = SceneStageConfig(max_steps=150, downscale=8, scene_matches=False,
                            evaluation=NovelViewEvalConfig(test_time_steps=10, test_time_rays=128))
     metrics, branch = run_scene_stage(frames, poses, tmp_path, cfg, ground_truth=bag.ground_truth)
-    assert metrics["train_steps"] > 20
+    assert metrics["train_steps"] == 150
     small = [downscale_frame(f, 8) for f in frames]
     grey = [psnr(np.full_like(f.rgb, int(f.rgb.mean())), f.rgb) for f in small]
     # it learned the views: better than their mean colour by a clear margin
@@ -29,6 +29,10 @@ def test_stage_trains_renders_and_scores(synth_views, tmp_path):
         stem = f"keyframe_{i:02d}_{f.stamp.to_tum()}"
         assert {f"{stem}_rgb.png", f"{stem}_depth.png", f"{stem}_depth.npy", f"{stem}_sheet.png"} <= names
     assert sum(n.startswith("eval_") and n.endswith("_sheet.png") for n in names) == len(bag.ground_truth.eval_views)
+    # joint pose refinement: reported before/after, and it must not wreck right (ground-truth) poses
+    before, after = metrics["pose_error"]["before_scene"], metrics["pose_error"]["after_scene"]
+    assert before["rot_deg"] < 1e-3 and after["rot_deg"] < 1.0, metrics["pose_error"]
+    assert metrics["pose_change_deg"][0] == 0.0  # the first keyframe holds the gauge
 
 
 def test_stage_without_ground_truth_says_why(synth_views, tmp_path):

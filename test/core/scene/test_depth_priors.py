@@ -1,0 +1,125 @@
+"""Depth priors of the scene branch: plane-sweep stereo (scene/plane_sweep.py), the ray-depth loss, grid TV."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from poseprobe_ros.core.losses.ray_depth import ray_depth_loss, triangulate_ray_pairs
+from poseprobe_ros.core.scene.plane_sweep import PlaneSweepConfig, plane_sweep_priors
+
+W, H, F = 160, 120, 150.0
+K = np.array([[F, 0, (W - 1) / 2], [0, F, (H - 1) / 2], [0, 0, 1.0]])
+
+
+def look_at(centre: np.ndarray, target=np.zeros(3), up=np.array([0.0, 1.0, 0.0])) -> np.ndarray:
+    """T_world_camera (OpenCV: z forward, y down) of a camera at `centre` looking at `target`."""
+    z = (target - centre) / np.linalg.norm(target - centre)
+    x = np.cross(-up, z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, y, z], 1)
+    T[:3, 3] = centre
+    return T
+
+
+def render_textured_plane(T: np.ndarray, texture: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Image [H,W,3] uint8 and true camera z [H,W] of the plane z = 0 textured over x, y in [-2, 2]."""
+    import cv2
+
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(K).T @ T[:3, :3].T  # world directions
+    t = -T[2, 3] / rays[..., 2]
+    pts = T[:3, 3] + t[..., None] * rays
+    n = texture.shape[0]
+    mx = ((pts[..., 0] + 2) / 4 * (n - 1)).astype(np.float32)
+    my = ((pts[..., 1] + 2) / 4 * (n - 1)).astype(np.float32)
+    grey = cv2.remap(texture, mx, my, cv2.INTER_LINEAR)
+    cam = (np.linalg.inv(T) @ np.concatenate([pts.reshape(-1, 3), np.ones((H * W, 1))], 1).T)[2].reshape(H, W)
+    return np.repeat(grey[..., None], 3, -1), cam
+
+
+@pytest.fixture(scope="module")
+def plane_views():
+    import cv2
+
+    rng = np.random.default_rng(0)
+    texture = cv2.GaussianBlur((rng.random((400, 400)) * 255).astype(np.float32), (0, 0), 2.0)
+    texture = cv2.normalize(texture, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    poses = [look_at(np.array([3.0 * np.sin(a), 0.3, -3.0 * np.cos(a)])) for a in np.radians([-20, 0, 20])]
+    views = [render_textured_plane(T, texture) for T in poses]
+    return [im for im, _ in views], [z for _, z in views], poses
+
+
+def test_plane_sweep_recovers_a_textured_plane(plane_views):
+    images, true_z, poses = plane_views
+    priors = plane_sweep_priors(images, [K] * 3, poses, (1.5, 6.0), PlaneSweepConfig(n_depths=64))
+    for prior, z in zip(priors, true_z):
+        assert prior.valid.mean() > 0.3, prior.valid.mean()
+        rel = np.abs(prior.depth[prior.valid] - z[prior.valid]) / z[prior.valid]
+        assert np.median(rel) < 0.01 and np.mean(rel < 0.03) > 0.95, (np.median(rel), np.mean(rel < 0.03))
+
+
+def test_plane_sweep_gives_no_depth_on_a_flat_image(plane_views):
+    _, _, poses = plane_views
+    flat = [np.full((H, W, 3), 128, np.uint8)] * 3
+    priors = plane_sweep_priors(flat, [K] * 3, poses, (1.5, 6.0), PlaneSweepConfig(n_depths=16))
+    assert all(not p.valid.any() for p in priors)
+
+
+def test_plane_sweep_rejects_bad_range(plane_views):
+    images, _, poses = plane_views
+    with pytest.raises(ValueError, match="z_range"):
+        plane_sweep_priors(images, [K] * 3, poses, (2.0, 1.0))
+
+
+def test_triangulate_ray_pairs_meets_at_the_point():
+    p = torch.tensor([[0.3, -0.2, 2.0]])
+    o_a, o_b = torch.zeros(1, 3), torch.tensor([[1.0, 0.0, 0.0]])
+    d_a, d_b = p - o_a, p - o_b
+    d_a, d_b = d_a / d_a.norm(dim=-1, keepdim=True), d_b / d_b.norm(dim=-1, keepdim=True)
+    t_a, t_b, gap = triangulate_ray_pairs(o_a, d_a, o_b, d_b)
+    assert torch.allclose(o_a + t_a[:, None] * d_a, p, atol=1e-5)
+    assert torch.allclose(o_b + t_b[:, None] * d_b, p, atol=1e-5) and gap.item() < 1e-5
+
+
+def test_ray_depth_loss_prefers_weights_at_the_target():
+    t = torch.linspace(0.1, 4.0, 64)[None].repeat(3, 1)  # [3,64]
+    target = torch.tensor([2.0, 2.0, 2.0])
+    at = torch.softmax(-((t - 2.0) / 0.05) ** 2, -1)  # mass at the target
+    spread = torch.full_like(t, 1.0 / 64)  # right mean, no peak
+    wrong = torch.softmax(-((t - 3.0) / 0.05) ** 2, -1)
+    valid = torch.ones(3, dtype=torch.bool)
+    la, ls, lw = (ray_depth_loss(w, t, target, valid).item() for w in (at, spread, wrong))
+    assert la < ls < lw
+    # invalid rays do not count
+    assert ray_depth_loss(wrong, t, target, torch.zeros(3, dtype=torch.bool)).item() == 0.0
+
+
+def test_grid_tv_is_zero_on_a_constant_grid_and_local():
+    from poseprobe_ros.core.fields.scene_field import SceneGridField, SceneGridFieldConfig
+
+    field = SceneGridField(SceneGridFieldConfig(resolution=16))
+    with torch.no_grad():
+        field.density_grid.fill_(1.0)
+        field.feature_grid.fill_(0.5)
+    points = torch.tensor([[0.1, 0.2, -0.3]])
+    tv_d, tv_f = field.total_variation(points)
+    assert tv_d.item() == 0.0 and tv_f.item() == 0.0
+    with torch.no_grad():
+        field.density_grid.normal_()
+    tv_d, _ = field.total_variation(points)
+    tv_d.backward()
+    touched = (field.density_grid.grad != 0).sum().item()
+    assert tv_d.item() > 0 and 0 < touched <= 4  # one voxel and its three forward neighbours
+
+
+def test_colour_without_view_dependence_ignores_direction():
+    from poseprobe_ros.core.fields.scene_field import SceneGridField, SceneGridFieldConfig
+
+    field = SceneGridField(SceneGridFieldConfig(resolution=16, view_dependent=False))
+    pts = torch.rand(5, 3) - 0.5
+    d1 = torch.nn.functional.normalize(torch.randn(5, 3), dim=-1)
+    d2 = torch.nn.functional.normalize(torch.randn(5, 3), dim=-1)
+    assert torch.equal(field(pts, d1)[1], field(pts, d2)[1])
