@@ -59,7 +59,7 @@ def read_tum(path: Path) -> dict[str, np.ndarray]:
 
 
 def run_bag(bag_path: str, budget_s: float, downscale: int, poses_tum: Path | None, out_root: Path,
-            eval_cfg: NovelViewEvalConfig, config: SceneBranchConfig, log) -> dict:
+            eval_cfg: NovelViewEvalConfig, config: SceneBranchConfig, log, max_steps: int | None = None) -> dict:
     bag = read_capture_bag(bag_path)
     frames = bag.frames
     gt = bag.ground_truth
@@ -77,7 +77,9 @@ def run_bag(bag_path: str, budget_s: float, downscale: int, poses_tum: Path | No
         sim3 = align_training_poses(poses, gt_train)
         pose_source = f"estimated poses from {poses_tum}"
     log(f"{Path(bag_path).name}: {pose_source}")
-    stage_cfg = SceneStageConfig(budget_s=budget_s, downscale=downscale, branch=config, evaluation=eval_cfg)
+    # Ground-truth poses are not refined (the held-out views are placed by the identity Sim(3) then).
+    stage_cfg = SceneStageConfig(budget_s=budget_s, downscale=downscale, branch=config, evaluation=eval_cfg,
+                                 refine_poses=poses_tum is not None, max_steps=max_steps)
     metrics, _ = run_scene_stage(bag.frames, poses, out_root / Path(bag_path).stem, stage_cfg, ground_truth=gt,
                                  sim3=sim3, log=log)
     return {
@@ -91,13 +93,18 @@ def run_bag(bag_path: str, budget_s: float, downscale: int, poses_tum: Path | No
         "train_wall_s": metrics["train_wall_s"],
         "train_steps": metrics["train_steps"],
         "ms_per_step": metrics["ms_per_step"],
-        "config": {"n_rays": config.n_rays, "n_samples": config.sampling.n_samples,
+        "config": {"n_rays": config.n_rays, "view_dependent": config.grid.view_dependent,
+                   "weights": {k: getattr(config.losses, k) for k in ("geo_weight", "fea_weight", "dist_weight",
+                                                                      "depth_weight", "mvs_depth_weight",
+                                                                      "tv_weight", "tv_feature_weight")}, "n_samples": config.sampling.n_samples,
                    "representation": config.representation,
                    "mlp": f"{config.field.depth}x{config.field.width}", "grid_resolution": config.grid.resolution,
                    "c2f": [config.field.c2f_start, config.field.c2f_end],
-                   "losses": {"geo": config.losses.use_geo, "fea": config.losses.use_fea,
-                              "dist": config.losses.use_dist}, "total_steps": metrics["train_steps"]},
+                   "losses": {k[4:]: v for k, v in vars(config.losses).items() if k.startswith("use_")},
+                   "total_steps": metrics["train_steps"]},
         "final_losses": metrics["final_losses"],
+        "poses_refined": metrics["poses_refined"],
+        "pose_error": metrics.get("pose_error"),
         "train_view_psnr": metrics["train_view_psnr"],
         "novel_view": metrics["novel_view"],
     }

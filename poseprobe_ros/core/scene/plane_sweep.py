@@ -17,7 +17,7 @@ poses' units.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
@@ -43,6 +43,10 @@ class PlaneSweepConfig:
     """Relative depth tolerance of that check."""
     min_texture_std: float = 0.02
     """Windows flatter than this grey-level standard deviation (0-1 scale) get no depth."""
+    max_side: int = 256
+    """The sweep runs on images shrunk by an integer factor until their longer side is at most this,
+    and the depths are spread back to full size (measured on DTU scan37: 9-13 % of the pixels get a
+    confirmed depth at 200x150 against 4-6 % at 400x300 with the same window, and 4x faster)."""
 
 
 @dataclass
@@ -178,6 +182,29 @@ def _consistent(ref: int, depths: Sequence[np.ndarray], Ks, poses, config: Plane
     return out & have
 
 
+def _shrink(image: np.ndarray, K: np.ndarray, factor: int) -> tuple[np.ndarray, np.ndarray]:
+    """Area-averaged image at 1/factor and its K (pixel centres kept consistent)."""
+    import cv2
+
+    h, w = image.shape[0] // factor, image.shape[1] // factor
+    small = cv2.resize(image[: h * factor, : w * factor], (w, h), interpolation=cv2.INTER_AREA)
+    Ks = K.copy()
+    Ks[:2, :2] /= factor
+    Ks[:2, 2] = (K[:2, 2] + 0.5) / factor - 0.5
+    return small, Ks
+
+
+def _spread(prior: DepthPrior, shape: tuple[int, int], factor: int) -> DepthPrior:
+    """A shrunk view's prior at full size: every full-size pixel takes its block's value."""
+    def up(a: np.ndarray, fill) -> np.ndarray:
+        big = np.repeat(np.repeat(a, factor, 0), factor, 1)
+        out = np.full(shape, fill, dtype=a.dtype)
+        out[: big.shape[0], : big.shape[1]] = big[: shape[0], : shape[1]]
+        return out
+
+    return DepthPrior(up(prior.depth, 0.0), up(prior.valid, False), up(prior.ncc, -1.0))
+
+
 def plane_sweep_priors(images: Sequence[np.ndarray], Ks: Sequence[np.ndarray], poses: Sequence[np.ndarray],
                        z_range: tuple[float, float], config: PlaneSweepConfig | None = None) -> list[DepthPrior]:
     """DepthPrior of every view (undistorted images [H,W,3] uint8, pinhole Ks, T_probe_camera poses).
@@ -190,6 +217,12 @@ def plane_sweep_priors(images: Sequence[np.ndarray], Ks: Sequence[np.ndarray], p
         raise ValueError("plane sweep needs at least two views")
     if not 0 < z_range[0] < z_range[1]:
         raise ValueError(f"z_range must be 0 < z_min < z_max, got {z_range}")
+    factor = max(1, -(-max(max(im.shape[:2]) for im in images) // c.max_side))  # ceil division
+    if factor > 1:
+        small = [_shrink(im, np.asarray(K, np.float64), factor) for im, K in zip(images, Ks)]
+        priors = plane_sweep_priors([im for im, _ in small], [K for _, K in small], poses, z_range,
+                                    replace(c, max_side=1 << 30))
+        return [_spread(p, im.shape[:2], factor) for p, im in zip(priors, images)]
     sweeps = [sweep_view(i, images, Ks, poses, z_range, c) for i in range(len(images))]
     depths = [d for d, _ in sweeps]
     priors = []

@@ -123,3 +123,12 @@ def test_colour_without_view_dependence_ignores_direction():
     d1 = torch.nn.functional.normalize(torch.randn(5, 3), dim=-1)
     d2 = torch.nn.functional.normalize(torch.randn(5, 3), dim=-1)
     assert torch.equal(field(pts, d1)[1], field(pts, d2)[1])
+
+
+def test_plane_sweep_at_reduced_resolution_keeps_full_size_maps(plane_views):
+    images, true_z, poses = plane_views
+    priors = plane_sweep_priors(images, [K] * 3, poses, (1.5, 6.0), PlaneSweepConfig(n_depths=64, max_side=80))
+    for prior, z in zip(priors, true_z):
+        assert prior.depth.shape == z.shape and prior.valid.mean() > 0.2
+        rel = np.abs(prior.depth[prior.valid] - z[prior.valid]) / z[prior.valid]
+        assert np.median(rel) < 0.02, np.median(rel)  # blocks of 2x2 pixels share a depth

@@ -1,0 +1,78 @@
+"""Ablation of the scene branch's losses (the paper's ablation table, plus this project's few-view priors).
+
+Usage:
+    .venv/bin/python benchmarks/scene_ablation.py [--bags A.mcap ...] [--steps 400] [--downscale 2]
+
+Each variant switches one term off (SceneLossConfig's use_* switches) and trains from scratch for the
+same number of steps (not seconds: the variants' step costs differ and the box is shared) on
+ground-truth training poses; held-out PSNR/SSIM without test-time refinement (it is the
+scene model that is compared). Writes benchmarks/results_scene_ablation.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import torch  # noqa: E402
+
+from config_overrides import apply_override  # noqa: E402
+from poseprobe_ros.core.novel_view_eval import NovelViewEvalConfig  # noqa: E402
+from poseprobe_ros.core.scene.branch import SceneBranchConfig  # noqa: E402
+from run_scene import run_bag  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_BAGS = [str(ROOT.parent / "shared" / "bags" / "dtu_scan37_3view.mcap")]
+VARIANTS: dict[str, list[str]] = {
+    "full (defaults)": [],
+    "w/o L_GeoSce": ["losses.use_geo=false"],
+    "w/o L_Fea": ["losses.use_fea=false"],
+    "w/o L_Dist": ["losses.use_dist=false"],
+    "w/o depth prior (matches)": ["losses.use_depth=false"],
+    "w/o depth prior (plane sweep)": ["losses.use_mvs_depth=false"],
+    "w/o TV": ["losses.use_tv=false"],
+    "paper's losses only": ["losses.use_depth=false", "losses.use_mvs_depth=false", "losses.use_tv=false"],
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--bags", nargs="+", default=DEFAULT_BAGS)
+    ap.add_argument("--steps", type=int, default=400, help="training steps of every variant")
+    ap.add_argument("--downscale", type=int, default=2)
+    ap.add_argument("--variants", nargs="*", default=None, help=f"subset of: {list(VARIANTS)}")
+    ap.add_argument("--out", type=Path, default=Path(__file__).with_name("results_scene_ablation.json"))
+    ap.add_argument("--renders", type=Path, default=Path("/tmp/poseprobe_scene_ablation"))
+    args = ap.parse_args(argv)
+    torch.manual_seed(0)
+    torch.set_num_threads(1)  # comparable step costs on a shared box
+    results = {"machine": f"{platform.node()} {os.cpu_count()} cpu, torch {torch.__version__}, 1 thread",
+               "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "steps": args.steps,
+               "downscale": args.downscale, "poses": "ground truth", "rows": []}
+    for bag in args.bags:
+        for name in args.variants or VARIANTS:
+            cfg = SceneBranchConfig(n_rays=512)
+            for item in VARIANTS[name]:
+                apply_override(cfg, item)
+            res = run_bag(bag, 0.0, args.downscale, None, args.renders / name.replace(" ", "_"),
+                          NovelViewEvalConfig(test_time_steps=0), cfg, lambda s: None, max_steps=args.steps)
+            nv = res["novel_view"]["without_refinement"]
+            row = {"bag": res["bag"], "variant": name, "overrides": VARIANTS[name], "steps": res["train_steps"],
+                   "train_s": res["train_wall_s"], "psnr": nv["psnr"], "ssim": nv["ssim"],
+                   "train_view_psnr": res["train_view_psnr"]}
+            print(f"{row['bag']:24s} {name:32s} steps {row['steps']:5d}  PSNR {row['psnr']:.2f}  SSIM {row['ssim']:.3f}",
+                  flush=True)
+            results["rows"].append(row)
+            args.out.write_text(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
