@@ -59,7 +59,8 @@ def read_tum(path: Path) -> dict[str, np.ndarray]:
 
 
 def run_bag(bag_path: str, budget_s: float, downscale: int, poses_tum: Path | None, out_root: Path,
-            eval_cfg: NovelViewEvalConfig, config: SceneBranchConfig, log, max_steps: int | None = None) -> dict:
+            eval_cfg: NovelViewEvalConfig, config: SceneBranchConfig, log, max_steps: int | None = None,
+            pose_lr: float = 1e-3, refine_poses: bool | None = None) -> dict:
     bag = read_capture_bag(bag_path)
     frames = bag.frames
     gt = bag.ground_truth
@@ -77,9 +78,10 @@ def run_bag(bag_path: str, budget_s: float, downscale: int, poses_tum: Path | No
         sim3 = align_training_poses(poses, gt_train)
         pose_source = f"estimated poses from {poses_tum}"
     log(f"{Path(bag_path).name}: {pose_source}")
-    # Ground-truth poses are not refined (the held-out views are placed by the identity Sim(3) then).
+    # Ground-truth poses are never refined (the held-out views are placed by the identity Sim(3) then).
+    refine = poses_tum is not None and (SceneStageConfig.refine_poses if refine_poses is None else refine_poses)
     stage_cfg = SceneStageConfig(budget_s=budget_s, downscale=downscale, branch=config, evaluation=eval_cfg,
-                                 refine_poses=poses_tum is not None, max_steps=max_steps)
+                                 refine_poses=refine, pose_lr=pose_lr, max_steps=max_steps)
     metrics, _ = run_scene_stage(bag.frames, poses, out_root / Path(bag_path).stem, stage_cfg, ground_truth=gt,
                                  sim3=sim3, log=log)
     return {
@@ -138,6 +140,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--grid-resolution", type=int, default=128)
     for term in ("geo", "fea", "dist"):
         parser.add_argument(f"--no-{term}", action="store_true", help=f"ablation: switch L_{term} off")
+    parser.add_argument("--max-steps", type=int, default=None,
+                        help="train this many steps instead of filling the budget (reproducible on a shared box)")
+    parser.add_argument("--pose-lr", type=float, default=SceneStageConfig.pose_lr)
+    parser.add_argument("--refine-poses", choices=("default", "on", "off"), default="default",
+                        help="joint pose refinement of estimated poses (ground-truth poses are never refined)")
     parser.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                         help="override a SceneBranchConfig field, e.g. grid.view_dependent=false (repeatable)")
     parser.add_argument("--out", default=str(Path(__file__).with_name("results_scene.json")))
@@ -149,14 +156,14 @@ def main(argv: list[str] | None = None) -> int:
     eval_cfg = NovelViewEvalConfig(test_time_steps=args.test_time_steps)
     results = {"machine": f"{platform.node()} {os.cpu_count()} cpu, torch {torch.__version__}, "
                           f"{threads} threads, load {os.getloadavg()[0]:.1f}", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-               "overrides": args.set, "runs": []}
+               "overrides": args.set, "max_steps": args.max_steps, "runs": []}
     for k, bag in enumerate(args.bags):
         tum = Path(args.poses_tum[k]) if args.poses_tum else None
         if tum is not None and tum.is_dir():
             tum = tum / "poses_tum.txt"
         res = run_bag(bag, args.budget_s, args.downscale, tum, Path(args.renders), eval_cfg,
-                      scene_config(args),
-                      lambda s: print(s, flush=True))
+                      scene_config(args), lambda s: print(s, flush=True), max_steps=args.max_steps,
+                      pose_lr=args.pose_lr, refine_poses={"default": None, "on": True, "off": False}[args.refine_poses])
         nv = res["novel_view"]
         print(f"{res['bag']}: PSNR {nv['without_refinement']['psnr']:.2f} / {nv['with_refinement']['psnr']:.2f} "
               f"(without/with test-time refinement), SSIM {nv['without_refinement']['ssim']:.3f} / "

@@ -876,8 +876,9 @@ class ProbeSession:
             raise RegistrationError(f"train_scene: needs at least 2 registered keyframes, have {len(posed)}")
         self._set_state(SessionState.TRAINING_SCENE)
         try:
+            # Poses fixed: the model must agree with the poses this node publishes (the pipeline's).
             cfg = SceneStageConfig(budget_s=self.config.scene_budget_s, downscale=self.config.scene_downscale,
-                                   device=self.config.device)
+                                   refine_poses=False, device=self.config.device)
             branch, metrics = fit_scene([f for f, _ in posed], [T for _, T in posed], cfg,
                                         log=lambda text: self._log("info", text))
         finally:

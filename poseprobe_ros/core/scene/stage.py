@@ -40,8 +40,9 @@ class SceneStageConfig:
     refine_poses: bool = True
     """Refine the keyframe poses jointly with the scene (paper: poses optimised in the first 30 % of training,
     `branch.pose_fraction`); the first keyframe stays fixed (it holds the probe frame's gauge)."""
-    pose_lr: float = 1e-3
-    """Adam learning rate of the pose deltas (paper: 1e-3 decayed to 1e-4)."""
+    pose_lr: float = 1e-4
+    """Adam learning rate of the pose deltas, decayed x0.1. The paper's 1e-3 made the DTU scan37 poses
+    worse here (0.92 -> 2.34 deg, 1022 steps; benchmarks/results_scene_replay.json notes)."""
     depth_priors: bool = True
     """Plane-sweep depth priors of the keyframes (scene/plane_sweep.py) for the branch's dense depth term."""
     plane_sweep: PlaneSweepConfig = field(default_factory=PlaneSweepConfig)
