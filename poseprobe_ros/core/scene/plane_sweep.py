@@ -155,6 +155,8 @@ def _consistent(ref: int, depths: Sequence[np.ndarray], Ks, poses, config: Plane
     h, w = d_ref.shape
     have = d_ref > 0
     out = torch.zeros(h, w, dtype=torch.bool)
+    v, u = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
+    pixels = torch.stack([u.reshape(-1), v.reshape(-1)], -1)  # [HW,2] (u, v)
     pts = _backproject(np.asarray(Ks[ref], np.float64), torch.ones(1, dtype=torch.float64), h, w)[0] \
         * d_ref.reshape(-1, 1)  # [HW,3]
     for src in range(len(depths)):
@@ -174,8 +176,7 @@ def _consistent(ref: int, depths: Sequence[np.ndarray], Ks, poses, config: Plane
         p_src = torch.stack([uv[:, 0], uv[:, 1], torch.ones_like(uv[:, 0])], -1) @ Kinv_s.T * d_at[:, None]
         uv_back, z_back = _project(p_src, np.asarray(poses[src], np.float64), np.asarray(poses[ref], np.float64),
                                    np.asarray(Ks[ref], np.float64))
-        v, u = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
-        err_px = (uv_back - torch.stack([u.reshape(-1), v.reshape(-1)], -1)).norm(dim=-1)
+        err_px = (uv_back - pixels).norm(dim=-1)
         rel = (z_back - d_ref.reshape(-1)).abs() / d_ref.reshape(-1).clamp_min(1e-9)
         ok = inside & (d_at > 0) & (err_px < c.consistency_px) & (rel < c.consistency_rel_depth)
         out |= ok.reshape(h, w)

@@ -13,6 +13,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from ..geometry.se3 import rotation_angle_deg
 from ..novel_view_eval import NovelViewEvalConfig, align_training_poses, evaluate_novel_views
 from ..types import EvalView, Frame, GroundTruth
 from .branch import SceneBranchConfig
@@ -134,7 +135,7 @@ def fit_scene(frames: Sequence[Frame], poses: Sequence[np.ndarray], config: Scen
                      "matches": note, "final_losses": stats.final_losses}
     refined = poses[:1] + [pose_fn(i).detach().double().cpu().numpy() for i in range(1, len(poses))] if deltas else poses
     metrics["poses_refined"] = cfg.refine_poses
-    metrics["pose_change_deg"] = [_rotation_deg(a, b) for a, b in zip(poses, refined)]
+    metrics["pose_change_deg"] = [rotation_angle_deg(np.asarray(a)[:3, :3], np.asarray(b)[:3, :3]) for a, b in zip(poses, refined)]
     metrics["T_probe_camera"] = [np.asarray(T).tolist() for T in refined]
     return branch, metrics
 
@@ -162,10 +163,6 @@ def _pose_deltas(poses: Sequence[np.ndarray], device: str):
 
     return pose_fn, deltas
 
-
-def _rotation_deg(a: np.ndarray, b: np.ndarray) -> float:
-    R = np.asarray(a)[:3, :3].T @ np.asarray(b)[:3, :3]
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
 
 
 def run_scene_stage(frames: Sequence[Frame], poses: Sequence[np.ndarray], out_dir: str | Path,
