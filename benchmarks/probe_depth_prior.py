@@ -28,7 +28,7 @@ import torch  # noqa: E402
 
 from poseprobe_ros.bagio.reader import read_capture_bag  # noqa: E402
 from poseprobe_ros.core.pipeline import estimate_capture  # noqa: E402
-from poseprobe_ros.core.scene.stage import SceneStageConfig, run_scene_stage  # noqa: E402
+from poseprobe_ros.core.scene.stage import SceneStageConfig, render_probe_depths, run_scene_stage  # noqa: E402
 
 DEFAULT_BAGS = [str(Path(__file__).resolve().parents[2] / "shared" / "bags" / b)
                 for b in ("synth_box_3view.mcap", "dtu_scan37_3view.mcap")]
@@ -47,7 +47,7 @@ def run_bag(bag_path: str, steps: int, log) -> dict:
     run = estimate_capture(bag.frames)
     registered = [(f, e.T_probe_camera) for f, e in zip(bag.frames, run.estimates) if e.registered]
     frames, poses = [f for f, _ in registered], [np.asarray(T) for _, T in registered]
-    probe_depths = [run.pipeline.render(T, f.camera)[1] for f, T in registered]
+    probe_depths = render_probe_depths(run.pipeline.render, frames, poses, SceneStageConfig().downscale)
     out = {"bag": Path(bag_path).name, "registered": len(registered), "steps": steps}
     for name, depths in (("with_probe_depth", probe_depths), ("without", None)):
         with tempfile.TemporaryDirectory() as tmp:

@@ -4,7 +4,8 @@ Subscriptions (image, camera_info, probe_mask; sensor-data QoS with overrides)
 feed the stamp pairing; one worker thread owns the pipeline; results go out through
 `publishing.MessageOutputs`. Callbacks never wait on estimation: the input group only
 pairs and queues, the worker-facing group (services, ~/render_pose) only hands
-requests over. Parameters are declared with defaults and validated on set.
+requests over; ~/train_scene, whose reply waits for the training, has a group of its
+own. Parameters are declared with defaults and validated on set.
 """
 from __future__ import annotations
 
@@ -185,8 +186,10 @@ class ProbeNode(Node):
         self.create_service(
             Trigger, topics.SRV_ADD_KEYFRAME, self._on_add_keyframe, callback_group=self._worker_group
         )
+        # Its own group: the reply waits for the training (minutes), the worker-facing services must not.
+        self._scene_group = MutuallyExclusiveCallbackGroup()
         self.create_service(
-            Trigger, topics.SRV_TRAIN_SCENE, self._on_train_scene, callback_group=self._worker_group
+            Trigger, topics.SRV_TRAIN_SCENE, self._on_train_scene, callback_group=self._scene_group
         )
         self.create_timer(0.1, self._on_poll, callback_group=self._timer_group)
         self.create_timer(

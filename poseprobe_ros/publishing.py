@@ -113,6 +113,7 @@ def diagnostics_msg(status: SessionStatus, stamp: Stamp, node_name: str) -> dict
         "keyframes": status.keyframes,
         "registered_views": status.registered,
         "iteration": status.iteration,
+        "scene_model": status.scene,
         "last_error": status.last_error,
         "last_bad_input": status.last_problem,
         "last_rejection": status.last_rejection,

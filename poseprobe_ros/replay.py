@@ -156,7 +156,7 @@ def replay(bag_path: str | os.PathLike, out_dir: str | os.PathLike, options: Rep
             session.request_save(out, ground_truth=ground_truth, renders=options.scene_budget_s <= 0).result()
             keyframes = session.registered_keyframes()
             use_probe = options.scene_budget_s > 0 and options.scene_probe_depth
-            probe_depths = session.probe_depth_maps(keyframes) if use_probe else None
+            probe_depths = session.probe_depth_maps(keyframes, options.scene_downscale) if use_probe else None
         finally:
             session.stop(60.0)
     if options.scene_budget_s > 0:

@@ -8,7 +8,10 @@ This module imports no rclpy; the node and the bag replay both drive it.
 
 Threading: `offer_*`, `poll`, `flush` and the `request_*` calls may come from any
 thread (one lock guards the input side). Exactly one worker thread owns the
-pipeline (it is not thread-safe) and calls the `SessionOutputs` sink.
+pipeline (it is not thread-safe) and calls the `SessionOutputs` sink. `~/train_scene`
+trains the scene model in a thread of its own on a snapshot of the registered
+keyframes, so that frames, refinement, renders and the other services go on
+meanwhile; the worker adopts the finished model.
 
 Drop policy: pairing buffers are bounded (see `pairing.py`). Paired frames wait
 in a queue of `queue_size` (stream mode; the oldest unforced frame is dropped when
@@ -49,7 +52,6 @@ class SessionState(str, enum.Enum):
     REFINING = "refining"
     IDLE = "idle"
     SAVING = "saving"
-    TRAINING_SCENE = "training_scene"
     ERROR = "error"
     STOPPED = "stopped"
 
@@ -176,6 +178,9 @@ class SessionStatus:
     counters: dict
     latency_first_pose_s: list
     latency_refined_s: list
+    scene: str = "none"
+    """The scene model: 'none', 'training' or 'trained' (renders come from it), with '; last training
+    failed: <why>' appended when the latest ~/train_scene failed."""
 
 
 class SessionOutputs(Protocol):
@@ -204,6 +209,16 @@ class _Queued:
     frame: Frame
     arrival_mono_ns: int
     forced: bool
+
+
+@dataclass
+class _SceneJob:
+    """One ~/train_scene run in its own thread; `cancel` is set by a reset (its result is then dropped)."""
+
+    future: Future
+    keyframes: int
+    cancel: threading.Event = field(default_factory=threading.Event)
+    thread: threading.Thread | None = None
 
 
 def default_pipeline_factory(config: SessionConfig):
@@ -303,6 +318,8 @@ class ProbeSession:
         self._last_pose_pub = 0.0
         self._mesh_dirty = False
         self._scene = None  # (trained SceneBranch, its training metrics) after ~/train_scene
+        self._scene_job: _SceneJob | None = None  # the training in progress (under the lock)
+        self._scene_note = "none"  # SessionStatus.scene once no job runs (under the lock)
         # Status fields (under the lock).
         self._state = SessionState.STARTING
         self._iteration = 0
@@ -339,10 +356,14 @@ class ProbeSession:
         self._stop.set()
         with self._wake:
             self._wake.notify_all()
+            job = self._scene_job
+        deadline = time.monotonic() + timeout
+        if job is not None and job.thread is not None:
+            job.thread.join(timeout)  # the training checks the stop flag every step
         if self._thread is None:
             return True
-        self._thread.join(timeout)
-        return not self._thread.is_alive()
+        self._thread.join(max(0.0, deadline - time.monotonic()))
+        return not self._thread.is_alive() and (job is None or job.thread is None or not job.thread.is_alive())
 
     @property
     def worker_alive(self) -> bool:
@@ -452,8 +473,11 @@ class ProbeSession:
     def request_train_scene(self) -> Future:
         """Train the scene model on the registered keyframes (`scene_budget_s`); renders then come from it.
 
-        Blocks the worker for the budget (frames arriving meanwhile queue or are dropped, counted).
-        The Future resolves to a one-line summary; it fails with fewer than 2 registered keyframes.
+        The training runs in a thread of its own on a snapshot of the keyframes and their poses: the
+        worker keeps registering frames, refining and serving renders (from the previous model, if any)
+        meanwhile, and adopts the new model when it is done. The Future resolves to a one-line summary
+        then; it fails with fewer than 2 registered keyframes, while another training runs, or when a
+        reset or stop cuts the training short.
         """
         return self._command("train_scene", None)
 
@@ -505,6 +529,8 @@ class ProbeSession:
             level = 2 if self._state == SessionState.ERROR else (1 if warn_recent else 0)
             registered = sum(1 for k in self._keyframes if k.estimate is not None and k.estimate.registered)
             message = self._state.value
+            if self._scene_job is not None:
+                message += f"; scene model training on {self._scene_job.keyframes} keyframes"
             if self._state == SessionState.ERROR and self._last_error:
                 message += f": {self._last_error}"
             elif warn_recent:
@@ -523,6 +549,7 @@ class ProbeSession:
                 counters=dict(self._counters),
                 latency_first_pose_s=[k.first_pose_s for k in self._keyframes],
                 latency_refined_s=[k.refined_s for k in self._keyframes],
+                scene="training" if self._scene_job is not None else self._scene_note,
             )
 
     def _publish_status(self, force: bool = False) -> None:
@@ -663,7 +690,10 @@ class ProbeSession:
             elif name == "save":
                 result = self._save(*payload)
             elif name == "train_scene":
-                result = self._train_scene()
+                self._start_scene_training(future)
+                return  # the training thread resolves the future
+            elif name == "adopt_scene":
+                result = self._adopt_scene(*payload)
             else:
                 raise PoseProbeError(f"unknown command {name!r}")
         except Exception as exc:
@@ -689,6 +719,9 @@ class ProbeSession:
             self._last_problem = ""
             self._last_rejection = ""
             self._scene = None
+            self._scene_note = "none"
+            if self._scene_job is not None:
+                self._scene_job.cancel.set()  # its keyframes are gone; it stops at its next step
             self._counters["resets"] += 1
         self._selector.reset()
         if self._pipeline is None:
@@ -868,30 +901,74 @@ class ProbeSession:
             return self._scene[0].render(T, camera)
         return self._pipeline.render(T, camera)
 
-    def _train_scene(self) -> str:
-        from poseprobe_ros.core.scene.stage import SceneStageConfig, fit_scene
-
+    def _start_scene_training(self, future: Future) -> None:
+        """~/train_scene: snapshot the registered keyframes and train on them in a thread of its own."""
         posed = self.registered_keyframes()
         if len(posed) < 2:
             raise RegistrationError(f"train_scene: needs at least 2 registered keyframes, have {len(posed)}")
-        self._set_state(SessionState.TRAINING_SCENE)
+        with self._lock:
+            if self._scene_job is not None:
+                raise PoseProbeError(f"train_scene: a training on {self._scene_job.keyframes} keyframes is "
+                                     "still running; wait for its reply")
+            job = _SceneJob(future, len(posed))
+            job.thread = threading.Thread(target=self._train_scene, args=(job, posed), name="poseprobe-scene",
+                                          daemon=True)
+            self._scene_job = job
+        self._publish_status(force=True)
+        job.thread.start()
+
+    def _train_scene(self, job: _SceneJob, posed: list[tuple[Frame, np.ndarray]]) -> None:
+        """The training thread: fit the scene, then hand the model to the worker (it owns `_scene`)."""
+        import torch
+
+        from poseprobe_ros.core.scene.stage import SceneStageConfig, fit_scene
+
+        torch.set_flush_denormal(True)  # per thread, as in the worker
+        # Poses fixed: the model must agree with the poses this node publishes (the pipeline's).
+        cfg = SceneStageConfig(budget_s=self.config.scene_budget_s, downscale=self.config.scene_downscale,
+                               refine_poses=False, device=self.config.device)
         try:
-            # Poses fixed: the model must agree with the poses this node publishes (the pipeline's).
-            cfg = SceneStageConfig(budget_s=self.config.scene_budget_s, downscale=self.config.scene_downscale,
-                                   refine_poses=False, device=self.config.device)
-            # Only a stop cuts it short (frames and commands wait): a live camera would otherwise never
-            # let the scene model finish.
             branch, metrics = fit_scene([f for f, _ in posed], [T for _, T in posed], cfg,
-                                        log=lambda text: self._log("info", text), should_stop=self._stop.is_set)
-        finally:
-            self._set_state(SessionState.IDLE)
-        if metrics["stopped"]:
-            raise PoseProbeError(f"train_scene: stopped at step {metrics['train_steps']} (session stopping); "
-                                 "the previous scene model, if any, stays")
-        metrics["keyframes"] = len(posed)
+                                        log=lambda text: self._log("info", text),
+                                        should_stop=lambda: self._stop.is_set() or job.cancel.is_set())
+            if metrics["stopped"]:
+                why = "a reset" if job.cancel.is_set() else "the session stopping"
+                raise PoseProbeError(f"train_scene: stopped at step {metrics['train_steps']} by {why}; "
+                                     "the previous scene model, if any, stays")
+            metrics["keyframes"] = len(posed)
+        except Exception as exc:
+            if job.cancel.is_set():
+                note = self._scene_note  # the reset already said what there is
+            else:
+                note = ("trained" if self._scene is not None else "none") + f"; last training failed: {exc}"
+            self._finish_scene_job(job, note)
+            job.future.set_exception(exc)
+            self._log("error", f"train_scene failed: {type(exc).__name__}: {exc}")
+            return
+        with self._wake:
+            if not self._stop.is_set():
+                # The worker adopts it between its tasks (it renders with `_scene`); the job ends there.
+                self._commands.append(("adopt_scene", (job, branch, metrics), job.future))
+                self._wake.notify_all()
+                return
+        self._finish_scene_job(job, self._scene_note)
+        job.future.set_exception(PoseProbeError("train_scene: the session stopped before the model was adopted"))
+
+    def _finish_scene_job(self, job: _SceneJob, note: str) -> None:
+        with self._lock:
+            if self._scene_job is job:
+                self._scene_job = None
+                self._scene_note = note
+        self._publish_status(force=True)
+
+    def _adopt_scene(self, job: _SceneJob, branch, metrics: dict) -> str:
+        if job.cancel.is_set():  # a reset came between the end of the training and now
+            self._finish_scene_job(job, self._scene_note)
+            raise PoseProbeError("train_scene: cancelled by a reset; the model was dropped")
         self._scene = (branch, metrics)
+        self._finish_scene_job(job, "trained")
         self._render_latest()
-        return (f"scene model trained on {len(posed)} keyframes: {metrics['train_steps']} steps in "
+        return (f"scene model trained on {metrics['keyframes']} keyframes: {metrics['train_steps']} steps in "
                 f"{metrics['train_wall_s']:.0f} s at {metrics['resolution'][0]}x{metrics['resolution'][1]}; "
                 "renders now come from it")
 
@@ -920,10 +997,13 @@ class ProbeSession:
         return [(k.frame, np.asarray(k.estimate.T_probe_camera, dtype=np.float64)) for k in self._keyframes
                 if k.estimate is not None and k.estimate.registered]
 
-    def probe_depth_maps(self, posed: list[tuple[Frame, np.ndarray]]) -> list[np.ndarray]:
-        """The probe's camera-z map (0 = not probe) of each (frame, T_probe_camera), undistorted: what the object
-        branch's shape says the scene's depth is there (worker-owned; read after the worker settled)."""
-        return [np.asarray(self._pipeline.render(T, f.camera)[1], np.float32) for f, T in posed]
+    def probe_depth_maps(self, posed: list[tuple[Frame, np.ndarray]], downscale: int = 1) -> list[np.ndarray]:
+        """The probe's camera-z map (0 = not probe) of each (frame, T_probe_camera), undistorted, at 1/downscale:
+        what the object branch's shape says the scene's depth is there (worker-owned; read after the worker
+        settled)."""
+        from poseprobe_ros.core.scene.stage import render_probe_depths
+
+        return render_probe_depths(self._pipeline.render, [f for f, _ in posed], [T for _, T in posed], downscale)
 
     def _save(self, directory: Path, ground_truth: Any, renders: bool = True) -> Path:
         """results.py's poses_tum.txt / metrics.json / probe_mesh.ply, then renders/ (swapped in whole)."""

@@ -409,7 +409,7 @@ def test_train_scene_serves_scene_model_renders(tmp_path):
         s.update_config(scene_budget_s=2.0, scene_downscale=1)
         message = s.request_train_scene().result(timeout=180)
         assert "scene model trained on 3 keyframes" in message
-        assert s.status().state == SessionState.IDLE.value
+        assert s.status().scene == "trained"
         n = len(rec.renders)
         s.request_render(np.eye(4), Stamp(9, 0))
         assert wait_for(lambda: len(rec.renders) > n, 30)
@@ -432,15 +432,40 @@ def test_stop_cuts_a_long_train_scene_short():
     try:
         s.update_config(scene_budget_s=600.0, scene_downscale=1)
         future = s.request_train_scene()
-        assert wait_for(lambda: s.status().state == SessionState.TRAINING_SCENE.value, 60)
+        assert wait_for(lambda: s.status().scene == "training", 60)
         t0 = time.monotonic()
         stopped = s.stop(60)
         assert stopped and time.monotonic() - t0 < 60
-        with pytest.raises(PoseProbeError, match="stopped at step"):
+        with pytest.raises(PoseProbeError, match="stopped at step .* by the session stopping"):
             future.result(timeout=5)
     finally:
         if not stopped:
             s.stop(5)
+
+
+def test_worker_keeps_serving_while_the_scene_trains_and_reset_cancels_it():
+    """A long ~/train_scene runs beside the worker: a new frame registers, renders are served, a second
+    training is refused; a reset stops the training and drops its model."""
+    s, rec, st = _three_frames(ScriptedPipeline())
+    try:
+        s.update_config(scene_budget_s=600.0, scene_downscale=1)
+        future = s.request_train_scene()
+        assert wait_for(lambda: s.status().scene == "training", 60)
+        feed(s, make_msgs(3))
+        assert wait_for(lambda: s.status().registered == 4, 20), s.status()
+        n = len(rec.renders)
+        s.request_render(np.eye(4), Stamp(9, 0))
+        assert wait_for(lambda: len(rec.renders) > n, 20)
+        assert rec.renders[-1].rgb.max() == 0  # still the pipeline's (scripted: black) render
+        with pytest.raises(PoseProbeError, match="still running"):
+            s.request_train_scene().result(timeout=20)
+        assert "scene model training on 3 keyframes" in s.status().message
+        assert s.request_reset().result(timeout=20)
+        with pytest.raises(PoseProbeError, match="stopped at step .* by a reset"):
+            future.result(timeout=60)
+        assert s.status().scene == "none" and s.worker_alive
+    finally:
+        s.stop(5)
 
 
 def test_train_scene_needs_two_registered_keyframes():

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..geometry.se3 import rotation_angle_deg
 from ..novel_view_eval import NovelViewEvalConfig, align_training_poses, evaluate_novel_views
-from ..types import EvalView, Frame, GroundTruth
+from ..types import CameraIntrinsics, EvalView, Frame, GroundTruth
 from .branch import SceneBranchConfig
 from .metrics import psnr
 from .plane_sweep import PlaneSweepConfig, plane_sweep_priors
@@ -110,24 +110,43 @@ def _downscaled_eval_views(views: Sequence[EvalView], factor: int) -> list[EvalV
 
 
 def probe_depth_prior(frame: Frame, probe_depth: np.ndarray, factor: int) -> np.ndarray:
-    """The probe's camera-z map [H,W] of an undistorted keyframe, kept on its (undistorted) mask, at 1/factor.
+    """The probe's camera-z map of an undistorted keyframe, kept on its (undistorted) mask, at 1/factor.
 
     Args:
         frame: the keyframe at full resolution (its mask says where the probe is seen, not occluded).
-        probe_depth: [H,W] camera z of the probe's surface from this keyframe's pose, 0 = no hit.
+        probe_depth: camera z of the probe's surface from this keyframe's pose, 0 = no hit: [H/factor,
+            W/factor] as `render_probe_depths` casts it, or [H,W] (then subsampled like the mask).
     Returns:
         [H/factor, W/factor] float32, 0 = no probe depth.
     """
     from ..geometry.camera import undistort_image
 
-    if probe_depth.shape != frame.mask.shape:
-        raise ValueError(f"probe depth {probe_depth.shape} does not match the mask {frame.mask.shape} of {frame.stamp}")
-    mask = undistort_image((frame.mask > 0).astype(np.uint8), frame.camera, nearest=True) > 0
-    z = np.where(mask & np.isfinite(probe_depth), probe_depth, 0.0).astype(np.float32)
-    if factor == 1:
-        return z
     h, w = frame.camera.height // factor, frame.camera.width // factor
-    return np.ascontiguousarray(z[factor // 2: h * factor: factor, factor // 2: w * factor: factor])
+    if probe_depth.shape not in (frame.mask.shape, (h, w)):
+        raise ValueError(f"probe depth {probe_depth.shape} of {frame.stamp} is neither the mask's {frame.mask.shape} "
+                         f"nor the stage's {(h, w)}")
+
+    def subsample(a: np.ndarray) -> np.ndarray:  # the full-resolution pixel nearest each small pixel's centre
+        return a if factor == 1 else a[factor // 2: h * factor: factor, factor // 2: w * factor: factor]
+
+    mask = subsample(undistort_image((frame.mask > 0).astype(np.uint8), frame.camera, nearest=True) > 0)
+    z = probe_depth if probe_depth.shape == (h, w) else subsample(probe_depth)
+    return np.ascontiguousarray(np.where(mask & np.isfinite(z), z, 0.0), dtype=np.float32)
+
+
+def render_probe_depths(render: Callable[[np.ndarray, CameraIntrinsics], tuple], frames: Sequence[Frame],
+                        poses: Sequence[np.ndarray], factor: int) -> list[np.ndarray]:
+    """The probe's camera-z map of each keyframe, cast directly at the stage's camera (1/factor: a full-resolution
+    cast would cost factor^2 as much only to be subsampled).
+
+    Args:
+        render: `render(T_probe_camera, camera) -> (rgb, depth)` of the pose pipeline's probe
+            (`PoseProbePipeline.render`).
+    Returns:
+        [H/factor, W/factor] float32 per keyframe, 0 = no hit (`fit_scene(probe_depths=...)` takes them).
+    """
+    return [np.asarray(render(np.asarray(T, np.float64), downscale_frame(f, factor).camera)[1], np.float32)
+            for f, T in zip(frames, poses)]
 
 
 def _merge_probe_depths(priors: dict[int, np.ndarray] | None, probe: Sequence[np.ndarray]) -> tuple[dict, str]:
@@ -148,8 +167,8 @@ def fit_scene(frames: Sequence[Frame], poses: Sequence[np.ndarray], config: Scen
               probe_depths: Sequence[np.ndarray] | None = None) -> tuple[object, dict]:
     """Train the scene branch on (frames, T_probe_camera poses): full-image matches, depth priors, budget.
 
-    `probe_depths` (opt-in): per keyframe, the probe's camera-z map of the undistorted full-resolution view
-    (0 = no probe), e.g. `PoseProbePipeline.render(T, camera)[1]`. They fill the dense depth prior on the
+    `probe_depths` (opt-in): per keyframe, the probe's camera-z map of the undistorted view (0 = no probe) at
+    the stage's resolution (`render_probe_depths`) or the full one. They fill the dense depth prior on the
     probe's mask wherever the plane sweep found no depth: the probe's estimated shape constrains the scene
     there too -- as far as that shape is right (BENCHMARKS.md: a cuboid on DTU's bricks-and-tools probe cost
     1.3 dB).

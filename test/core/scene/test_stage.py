@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from poseprobe_ros.core.novel_view_eval import NovelViewEvalConfig
 from poseprobe_ros.core.scene.metrics import psnr
@@ -63,6 +64,25 @@ def test_probe_depth_prior_keeps_the_probe_mask_and_downscales():
     assert np.array_equal(full > 0, mask) and np.all(full[mask] == 2.0)  # off the mask: another surface occludes
     half = probe_depth_prior(_frame(mask), z, 2)
     assert half.shape == (4, 6) and np.array_equal(half > 0, mask[1::2, 1::2])
+    cast_small = probe_depth_prior(_frame(mask), np.full((4, 6), 2.0, np.float32), 2)  # as render_probe_depths casts
+    assert np.array_equal(cast_small, half)
+    with pytest.raises(ValueError, match="neither the mask's"):
+        probe_depth_prior(_frame(mask), np.ones((5, 6), np.float32), 2)
+
+
+def test_probe_depths_are_cast_at_the_stage_resolution():
+    from poseprobe_ros.core.scene.stage import render_probe_depths
+
+    cameras = []
+
+    def render(T, camera):
+        cameras.append(camera)
+        return np.zeros((camera.height, camera.width, 3), np.uint8), np.full((camera.height, camera.width), 3.0)
+
+    frame = _frame(np.ones((8, 12), bool))
+    (z,) = render_probe_depths(render, [frame], [np.eye(4)], 4)
+    assert z.shape == (2, 3) and z.dtype == np.float32 and (cameras[0].width, cameras[0].height) == (3, 2)
+    assert cameras[0].K[0, 0] == frame.camera.K[0, 0] / 4
 
 
 def test_probe_depths_fill_only_where_the_plane_sweep_has_none():
