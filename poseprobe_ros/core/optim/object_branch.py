@@ -463,6 +463,18 @@ class ObjectBranch:
 
     def step(self) -> dict[str, float]:
         """One iteration: a rendered step every `render_every` steps, else a geometric step."""
+        total, log = self.loss()
+        self.optimizer.zero_grad(set_to_none=True)
+        if torch.is_tensor(total) and total.requires_grad:
+            total.backward()
+            self.optimizer.step()
+        self.end_step()
+        return log
+
+    def loss(self) -> tuple[torch.Tensor | float, dict[str, float]]:
+        """This iteration's weighted L_Obj and its log, without an update: `step()` is loss + backward +
+        optimizer step + `end_step()`; the joint training with the scene (core/scene/joint.py) adds L_Sce
+        to it before the backward pass."""
         if not self.views:
             raise RuntimeError("ObjectBranch.step(): no view added")
         c, s = self.config.losses, self.config.schedule
@@ -512,18 +524,17 @@ class ObjectBranch:
             ObjectLoss.EIKONAL: c.eikonal_weight,
         }
         total = sum(weights[k] * v for k, v in terms.items() if k in weights)
-        self.optimizer.zero_grad(set_to_none=True)
-        if torch.is_tensor(total) and total.requires_grad:
-            total.backward()
-            self.optimizer.step()
-        self.iteration += 1
-        if self.stage is Stage.JOINT:
-            self.joint_iteration += 1
         log = {k.value: float(v.detach()) for k, v in terms.items()}
         log[ObjectLoss.TOTAL.value] = float(total.detach()) if torch.is_tensor(total) else float(total)
         log["rendered"] = float(rendered)
         log["hit_fraction"] = hit_frac
-        return log
+        return total, log
+
+    def end_step(self) -> None:
+        """Count the iteration `loss()` computed (the schedules run on these counters)."""
+        self.iteration += 1
+        if self.stage is Stage.JOINT:
+            self.joint_iteration += 1
 
     def fit_incremental(self, iters: int | None = None) -> list[dict[str, float]]:
         """Run the incremental stage's steps for the views added so far (DeformNet frozen)."""
@@ -577,3 +588,12 @@ class ObjectBranch:
             "depth": depth.reshape(h, w).cpu().numpy(),
         }
 
+
+
+def learned_object_branch(config, half_extents: np.ndarray, template_resolution: int = 96) -> ObjectBranch:
+    """`PoseProbePipeline(object_branch_factory=...)`: the paper's object branch (ObjectBranchConfig defaults) on a
+    cuboid template of the pipeline's fitted extents, on the pipeline's device."""
+    from ..probe.template import CuboidTemplate
+
+    return ObjectBranch(ObjectBranchConfig(), CuboidTemplate(np.asarray(half_extents, dtype=np.float64),
+                                                             template_resolution), device=config.device)

@@ -17,6 +17,7 @@ from ..geometry.se3 import rotation_angle_deg
 from ..novel_view_eval import NovelViewEvalConfig, align_training_poses, evaluate_novel_views
 from ..types import CameraIntrinsics, EvalView, Frame, GroundTruth
 from .branch import SceneBranchConfig
+from .joint import JointObject
 from .metrics import psnr
 from .plane_sweep import PlaneSweepConfig, plane_sweep_priors
 from .renders import RenderRequest, write_renders
@@ -164,8 +165,13 @@ def _merge_probe_depths(priors: dict[int, np.ndarray] | None, probe: Sequence[np
 def fit_scene(frames: Sequence[Frame], poses: Sequence[np.ndarray], config: SceneStageConfig | None = None,
               log: Callable[[str], None] | None = None,
               should_stop: Callable[[], bool] | None = None,
-              probe_depths: Sequence[np.ndarray] | None = None) -> tuple[object, dict]:
+              probe_depths: Sequence[np.ndarray] | None = None,
+              joint: JointObject | None = None) -> tuple[object, dict]:
     """Train the scene branch on (frames, T_probe_camera poses): full-image matches, depth priors, budget.
+
+    `joint` (opt-in): the learned object branch trains with the scene (L = lambda L_Obj + L_Sce, both on its
+    poses, refined in the first 30 % of the steps; core/scene/joint.py). `poses` must then be its current
+    poses of `joint.view_ids` (checked); the metrics' T_probe_camera are its poses afterwards.
 
     `probe_depths` (opt-in): per keyframe, the probe's camera-z map of the undistorted view (0 = no probe) at
     the stage's resolution (`render_probe_depths`) or the full one. They fill the dense depth prior on the
@@ -179,7 +185,8 @@ def fit_scene(frames: Sequence[Frame], poses: Sequence[np.ndarray], config: Scen
     """
     cfg = config or SceneStageConfig()
     probe = _probe_priors(frames, probe_depths, cfg)
-    return _fit_downscaled([downscale_frame(f, cfg.downscale) for f in frames], poses, cfg, log, should_stop, probe)
+    return _fit_downscaled([downscale_frame(f, cfg.downscale) for f in frames], poses, cfg, log, should_stop, probe,
+                           joint)
 
 
 def _probe_priors(frames: Sequence[Frame], probe_depths: Sequence[np.ndarray] | None,
@@ -194,10 +201,17 @@ def _probe_priors(frames: Sequence[Frame], probe_depths: Sequence[np.ndarray] | 
 def _fit_downscaled(frames: Sequence[Frame], poses: Sequence[np.ndarray], cfg: SceneStageConfig,
                     log: Callable[[str], None] | None,
                     should_stop: Callable[[], bool] | None = None,
-                    probe: Sequence[np.ndarray] | None = None) -> tuple[object, dict]:
+                    probe: Sequence[np.ndarray] | None = None,
+                    joint: JointObject | None = None) -> tuple[object, dict]:
     """fit_scene on frames already at the stage's resolution (`probe`: from `_probe_priors`, same resolution)."""
     say = log or (lambda s: None)
     poses = [np.asarray(T, dtype=np.float64) for T in poses]
+    if joint is not None:
+        if len(joint.view_ids) != len(frames):
+            raise ValueError(f"joint training: {len(joint.view_ids)} object-branch views for {len(frames)} keyframes")
+        start = [joint.branch.T_probe_camera(v) for v in joint.view_ids]
+        if not all(np.allclose(a, b, atol=1e-6) for a, b in zip(poses, start)):
+            raise ValueError("joint training: the poses given are not the object branch's current ones")
     matches, note = full_image_matches(frames, cfg.device) if cfg.scene_matches else ([], "L_GeoSce off")
     say(f"scene stage: {len(frames)} views {frames[0].camera.width}x{frames[0].camera.height}, {note}")
     priors = None
@@ -210,15 +224,24 @@ def _fit_downscaled(frames: Sequence[Frame], poses: Sequence[np.ndarray], cfg: S
         priors, probe_note = _merge_probe_depths(priors, probe)
         note += f"; {probe_note}"
         say(f"scene stage: {probe_note}")
-    pose_fn, deltas = _pose_deltas(poses, cfg.device) if cfg.refine_poses else (poses, None)
+    if joint is not None:
+        pose_fn, deltas = None, None
+    else:
+        pose_fn, deltas = _pose_deltas(poses, cfg.device) if cfg.refine_poses else (poses, None)
     branch, stats = train_scene(frames, pose_fn, replace(cfg.branch, device=cfg.device), budget_s=cfg.budget_s,
                                 matches=matches, depth_priors=priors, pose_parameters=deltas, pose_lr=cfg.pose_lr,
-                                max_steps=cfg.max_steps, should_stop=should_stop, log=say)
+                                max_steps=cfg.max_steps, should_stop=should_stop, log=say, joint=joint)
     metrics: dict = {"budget_s": cfg.budget_s, "train_wall_s": stats.wall_s, "train_steps": stats.steps,
                      "ms_per_step": stats.step_s * 1e3, "resolution": [frames[0].camera.width, frames[0].camera.height],
                      "matches": note, "final_losses": stats.final_losses, "stopped": stats.stopped}
-    refined = poses[:1] + [pose_fn(i).detach().double().cpu().numpy() for i in range(1, len(poses))] if deltas else poses
-    metrics["poses_refined"] = cfg.refine_poses
+    if joint is not None:
+        refined = [np.asarray(joint.branch.T_probe_camera(v), dtype=np.float64) for v in joint.view_ids]
+        metrics["joint_object"] = {"weight": joint.weight, "view_ids": [int(v) for v in joint.view_ids]}
+    elif deltas:
+        refined = poses[:1] + [pose_fn(i).detach().double().cpu().numpy() for i in range(1, len(poses))]
+    else:
+        refined = poses
+    metrics["poses_refined"] = cfg.refine_poses or joint is not None
     metrics["pose_change_deg"] = [rotation_angle_deg(np.asarray(a)[:3, :3], np.asarray(b)[:3, :3]) for a, b in zip(poses, refined)]
     metrics["T_probe_camera"] = [np.asarray(T).tolist() for T in refined]
     return branch, metrics
@@ -251,7 +274,8 @@ def _pose_deltas(poses: Sequence[np.ndarray], device: str):
 def run_scene_stage(frames: Sequence[Frame], poses: Sequence[np.ndarray], out_dir: str | Path,
                     config: SceneStageConfig | None = None, ground_truth: GroundTruth | None = None,
                     sim3=None, log: Callable[[str], None] | None = None,
-                    probe_depths: Sequence[np.ndarray] | None = None) -> tuple[dict, object]:
+                    probe_depths: Sequence[np.ndarray] | None = None,
+                    joint: JointObject | None = None) -> tuple[dict, object]:
     """Train on (frames, T_probe_camera poses), write out_dir/renders/, return (metrics dict, branch).
 
     Args:
@@ -261,6 +285,7 @@ def run_scene_stage(frames: Sequence[Frame], poses: Sequence[np.ndarray], out_di
             probe frame by the Sim(3) of the training poses and scored (PSNR/SSIM/LPIPS).
         sim3: that Sim(3), when the caller already has it (e.g. ground-truth development runs).
         probe_depths: the probe's depth maps of the keyframes (see `fit_scene`).
+        joint: train the learned object branch with the scene (see `fit_scene`).
     Returns:
         metrics {"train_wall_s", "train_steps", "ms_per_step", "train_view_psnr", "resolution",
         "novel_view" (or None with "novel_view_reason")} and the trained SceneBranch.
@@ -269,8 +294,8 @@ def run_scene_stage(frames: Sequence[Frame], poses: Sequence[np.ndarray], out_di
     t0 = time.perf_counter()
     probe = _probe_priors(frames, probe_depths, cfg)
     frames = [downscale_frame(f, cfg.downscale) for f in frames]
-    branch, metrics = _fit_downscaled(frames, poses, cfg, log, probe=probe)
-    if ground_truth is not None and cfg.refine_poses:
+    branch, metrics = _fit_downscaled(frames, poses, cfg, log, probe=probe, joint=joint)
+    if ground_truth is not None and metrics["poses_refined"]:
         metrics["pose_error"] = {"before_scene": _pose_error(frames, poses, ground_truth),
                                  "after_scene": _pose_error(frames, metrics["T_probe_camera"], ground_truth)}
     poses = [np.asarray(T, dtype=np.float64) for T in metrics["T_probe_camera"]]  # refined, when refined

@@ -3,13 +3,16 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 import torch
 
 from ..types import Frame
 from .branch import SceneBranch, SceneBranchConfig, SceneLoss
+
+if TYPE_CHECKING:
+    from .joint import JointObject
 
 
 @dataclass
@@ -55,7 +58,8 @@ def train_scene(frames: Sequence[Frame], poses, config: SceneBranchConfig | None
                 max_steps: int | None = None, calibrate_steps: int = 8,
                 depth_priors: dict[int, np.ndarray] | None = None,
                 should_stop: Callable[[], bool] | None = None,
-                log: Callable[[str], None] | None = None, log_every: int = 200) -> tuple[SceneBranch, SceneTrainStats]:
+                log: Callable[[str], None] | None = None, log_every: int = 200,
+                joint: JointObject | None = None) -> tuple[SceneBranch, SceneTrainStats]:
     """Train the scene branch on `frames` within `budget_s` seconds.
 
     Args:
@@ -67,11 +71,17 @@ def train_scene(frames: Sequence[Frame], poses, config: SceneBranchConfig | None
         pose_parameters: tensors behind a pose_fn, refined in the first pose_fraction.
         depth_priors: {view index: [H,W] camera z of the undistorted view, 0 = unknown} (plane sweep).
         should_stop: polled every step; True ends the training there (the branch keeps what it learned).
+        joint: the learned object branch to train with it (L = lambda L_Obj + L_Sce, core/scene/joint.py);
+            it supplies the poses and their parameters (`poses` and `pose_parameters` must then be None).
     Returns:
         the trained branch and its stats.
     """
     torch.set_flush_denormal(True)
     config = config or SceneBranchConfig()
+    if joint is not None:
+        if poses is not None or pose_parameters is not None:
+            raise ValueError("joint training: the object branch supplies the poses; pass poses=None")
+        poses, pose_parameters = joint.pose_fn, joint.pose_parameters()
     pose_fn = poses if callable(poses) else fixed_pose_fn(poses)
     if max_steps is not None:
         config = replace(config, total_steps=int(max_steps))
@@ -133,6 +143,10 @@ def train_scene(frames: Sequence[Frame], poses, config: SceneBranchConfig | None
         opt.zero_grad(set_to_none=True)
         losses = branch.loss(step)
         total = sum(losses.values())
+        if joint is not None:
+            joint.zero_grad()
+            obj_total, object_log = joint.loss()
+            total = total + obj_total
         total.backward()
         if not branch.poses_trainable(step):
             for g in opt.param_groups:
@@ -140,13 +154,17 @@ def train_scene(frames: Sequence[Frame], poses, config: SceneBranchConfig | None
                     for p in g["params"]:
                         p.grad = None
         opt.step()
+        if joint is not None:
+            joint.step()
         step += 1
         if log and step % log_every == 0:
             log(f"step {step}/{branch.config.total_steps} " + " ".join(
                 f"{k.value}={v.item():.4g}" for k, v in losses.items()))
     wall = time.perf_counter() - t0
-    stats = SceneTrainStats(steps=step, wall_s=wall, step_s=wall / max(step, 1), stopped=stopped,
-                            final_losses={k.value: float(v.detach()) for k, v in losses.items()})
+    final = {k.value: float(v.detach()) for k, v in losses.items()}
+    if joint is not None and step:
+        final.update(object_log)
+    stats = SceneTrainStats(steps=step, wall_s=wall, step_s=wall / max(step, 1), stopped=stopped, final_losses=final)
     return branch, stats
 
 

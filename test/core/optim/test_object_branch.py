@@ -24,6 +24,13 @@ def _one_thread():
     torch.set_num_threads(n)
 
 
+@pytest.fixture(autouse=True)
+def _seeded():
+    """Each test starts from the same torch RNG state (the fields' initial weights, the rays drawn), whatever
+    ran before it in the process: the pose results vary with it (below)."""
+    torch.manual_seed(0)
+
+
 @pytest.fixture(scope="module")
 def scene():
     return make_box_scene(n_views=3)
@@ -124,6 +131,8 @@ def test_refinement_reduces_pose_error(scene):
     aligned = evaluate_poses([(f.stamp, br.T_probe_camera(i)) for i, f in enumerate(scene.frames)], gt)
     assert all(np.isfinite(list(log.values())).all() for log in logs)
     assert after.mean() < before.mean() / 4, (before, after)  # measured: 6.0 -> 0.55 deg
+    # Over torch seeds 0-25 the Umeyama error was 0.43-0.99 deg (mean 0.67); unseeded, the RNG state left by
+    # earlier tests once gave 1.55, hence the seed fixture above.
     assert aligned.by_alignment["umeyama"].mean_rot_deg < 1.0
 
 

@@ -1,0 +1,69 @@
+"""Joint training of the scene branch with the learned object branch (paper, "Joint training").
+
+L = lambda L_Obj + L_Sce: every scene step also takes one step of the object branch's losses, and both
+branches see the same poses -- the object branch's pose parameters -- so that the probe's SDF and
+the scene field pull on the cameras together.
+
+Pose schedule: the poses follow the scene's (refined in the first `pose_fraction` of the scene steps,
+Adam `pose_lr` decayed x0.1, then held), with gradients from both losses. The object branch's own
+optimiser keeps its field, DeformNet and mapping, and does not step the poses here: its pose schedule
+belongs to the pose pipeline's refinement, which usually ended before the scene stage starts.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+
+from ..optim.object_branch import Stage
+
+
+@dataclass
+class JointObject:
+    """The object branch's part of a joint scene training.
+
+    Args:
+        branch: a learned object branch (`core.optim.object_branch.ObjectBranch`) holding the views.
+        view_ids: the object branch's view index of each scene view (scene view i = view_ids[i]).
+        weight: lambda (the paper gives no value; 1 by default).
+    """
+
+    branch: object
+    view_ids: Sequence[int]
+    weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        missing = [v for v in self.view_ids if v not in self.branch.views]
+        if missing:
+            raise ValueError(f"joint training: views {missing} are not in the object branch "
+                             f"(it has {sorted(self.branch.views)})")
+        if self.branch.stage is not Stage.JOINT:
+            self.branch.begin_joint()  # every view is in: DeformNet trains too (the object branch's joint stage)
+
+    def pose_fn(self, index: int) -> torch.Tensor:
+        """T_probe_camera [4,4] of scene view `index`, differentiable in the object branch's pose delta."""
+        return self.branch.poses(self.view_ids[index])
+
+    def pose_parameters(self) -> list[torch.nn.Parameter]:
+        """The refinable pose deltas of the scene's views (a frozen gauge view has none)."""
+        params = [self.branch.poses.parameter(v) for v in self.view_ids]
+        return [p for p in params if p.requires_grad]
+
+    def zero_grad(self) -> None:
+        self.branch.optimizer.zero_grad(set_to_none=True)
+
+    def loss(self) -> tuple[torch.Tensor | float, dict[str, float]]:
+        """lambda L_Obj of this step and the object branch's log (keys prefixed 'object/')."""
+        total, log = self.branch.loss()
+        return self.weight * total, {f"object/{k}": v for k, v in log.items()}
+
+    def step(self) -> None:
+        """The object branch's update after the joint backward pass (its poses are the scene optimiser's)."""
+        for p in self.branch.poses.parameters():
+            p.grad = None
+        self.branch.optimizer.step()
+        self.branch.end_step()
+
+
+__all__ = ["JointObject"]
