@@ -62,6 +62,10 @@ class ReplayOptions:
     scene_probe_depth: bool = False
     """Give the scene stage the probe's depth maps (the pipeline's probe shape seen from each keyframe) as a
     dense depth prior on the probe mask (`stage.fit_scene(probe_depths=...)`; off by default, BENCHMARKS.md)."""
+    scene_joint: bool = False
+    """Train the paper's learned object branch (SDF probe, built on the pipeline's poses, extents and probe
+    matches) jointly with the scene: L = lambda L_Obj + L_Sce on shared poses (`core/scene/joint.py`;
+    off by default, BENCHMARKS.md)."""
 
 
 class _BagSink:
@@ -157,14 +161,16 @@ def replay(bag_path: str | os.PathLike, out_dir: str | os.PathLike, options: Rep
             keyframes = session.registered_keyframes()
             use_probe = options.scene_budget_s > 0 and options.scene_probe_depth
             probe_depths = session.probe_depth_maps(keyframes, options.scene_downscale) if use_probe else None
+            use_joint = options.scene_budget_s > 0 and options.scene_joint
+            joint = session.joint_object(keyframes) if use_joint and len(keyframes) >= 2 else None
         finally:
             session.stop(60.0)
     if options.scene_budget_s > 0:
-        _scene_stage(out, keyframes, ground_truth, options, probe_depths)
+        _scene_stage(out, keyframes, ground_truth, options, probe_depths, joint)
     return out
 
 
-def _scene_stage(out: Path, keyframes, ground_truth, options: ReplayOptions, probe_depths) -> None:
+def _scene_stage(out: Path, keyframes, ground_truth, options: ReplayOptions, probe_depths, joint) -> None:
     """Scene branch on the estimated poses: renders/ replaced by its renders, metrics.json gains "scene"."""
     from poseprobe_ros.core.scene.stage import SceneStageConfig, run_scene_stage
     from poseprobe_ros.results import add_metrics_section
@@ -175,7 +181,7 @@ def _scene_stage(out: Path, keyframes, ground_truth, options: ReplayOptions, pro
                            refine_poses=options.scene_refine_poses)
     lines: list[str] = []
     metrics, _ = run_scene_stage([f for f, _ in keyframes], [T for _, T in keyframes], out, cfg,
-                                 ground_truth=ground_truth, log=lines.append, probe_depths=probe_depths)
+                                 ground_truth=ground_truth, log=lines.append, probe_depths=probe_depths, joint=joint)
     metrics["log"] = lines
     add_metrics_section(out / "metrics.json", "scene", metrics, stage_s=metrics["wall_s"])
 
@@ -254,6 +260,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="refine the keyframe poses jointly with the scene model (poses_tum.txt keeps the pipeline's)")
     p.add_argument("--scene-probe-depth", action="store_true",
                    help="the probe's depth (its estimated shape) as a dense depth prior of the scene model on its mask")
+    p.add_argument("--scene-joint", action="store_true",
+                   help="train the learned object branch jointly with the scene model, on shared poses "
+                        "(L = lambda L_Obj + L_Sce; poses_tum.txt keeps the pipeline's)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
@@ -301,6 +310,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         scene_downscale=args.scene_downscale,
         scene_refine_poses=args.scene_refine_poses,
         scene_probe_depth=args.scene_probe_depth,
+        scene_joint=args.scene_joint,
     )
     try:
         out = replay(args.bag, args.out, options)

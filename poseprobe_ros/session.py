@@ -620,7 +620,18 @@ class ProbeSession:
                 with self._wake:
                     self._busy = False
                     self._wake.notify_all()
+        self._fail_pending_commands()
         self._set_state(SessionState.STOPPED)
+
+    def _fail_pending_commands(self) -> None:
+        """The worker is stopping: nobody will run what still waits, so its callers hear so now."""
+        with self._wake:
+            pending, self._commands = list(self._commands), deque()
+        for name, payload, future in pending:
+            if name == "adopt_scene":
+                self._finish_scene_job(payload[0], self._scene_note)
+            if not future.done():
+                future.set_exception(PoseProbeError(f"{name}: the session stopped before it ran"))
 
     def _build_pipeline(self) -> None:
         try:
@@ -1004,6 +1015,13 @@ class ProbeSession:
         from poseprobe_ros.core.scene.stage import render_probe_depths
 
         return render_probe_depths(self._pipeline.render, [f for f, _ in posed], [T for _, T in posed], downscale)
+
+    def joint_object(self, posed: list[tuple[Frame, np.ndarray]], weight: float = 1.0):
+        """A fresh learned object branch on this session's pose result for the scene stage's joint training
+        (`core.scene.joint.joint_object_from_pipeline`; worker-owned; read after the worker settled)."""
+        from poseprobe_ros.core.scene.joint import joint_object_from_pipeline
+
+        return joint_object_from_pipeline(self._pipeline, [f for f, _ in posed], [T for _, T in posed], weight)
 
     def _save(self, directory: Path, ground_truth: Any, renders: bool = True) -> Path:
         """results.py's poses_tum.txt / metrics.json / probe_mesh.ply, then renders/ (swapped in whole)."""

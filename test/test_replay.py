@@ -123,17 +123,18 @@ def test_wrong_encoding_names_topic_stamp_and_expectation(tmp_path):
 
 
 def test_scene_stage_fills_renders_and_metrics(tmp_path):
-    """--scene-budget-s: the scene model trains on the estimated poses (the opt-ins on: joint pose refinement,
-    probe depth prior); renders/ and metrics.json carry it."""
+    """--scene-budget-s: the scene model trains on the estimated poses (the opt-ins on: joint training with the
+    learned object branch, probe depth prior); renders/ and metrics.json carry it."""
     out = tmp_path / "scene"
     done = run_replay(str(BAG), "--out", str(out), "--max-refine-steps", "2", "--scene-budget-s", "20",
-                      "--scene-downscale", "8", "--scene-refine-poses", "--scene-probe-depth", "--no-progress")
+                      "--scene-downscale", "8", "--scene-joint", "--scene-probe-depth", "--no-progress")
     assert done.returncode == 0, done.stderr[-3000:]
     metrics = json.loads((out / "metrics.json").read_text())
     scene = metrics["scene"]
     assert scene["train_steps"] > 0 and scene["resolution"][0] == read_capture_bag(BAG).frames[0].camera.width // 8
     # the joint pose refinement ran (opt-in) and reports the poses it ends with; the pipeline's stay in poses_tum
     assert scene["poses_refined"] is True and len(scene["T_probe_camera"]) == len(scene["pose_change_deg"])
+    assert "object/total" in scene["final_losses"] and len(scene["joint_object"]["view_ids"]) == len(scene["T_probe_camera"])
     assert metrics["stage_times_s"]["scene"] > 0
     assert "probe depth added on" in scene["matches"]  # --scene-probe-depth reached the stage (opt-in)
     truth = read_capture_bag(BAG)

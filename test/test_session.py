@@ -468,6 +468,16 @@ def test_worker_keeps_serving_while_the_scene_trains_and_reset_cancels_it():
         s.stop(5)
 
 
+def test_commands_still_waiting_at_stop_fail_instead_of_hanging(tmp_path):
+    s, rec, pipe = session(ScriptedPipeline(slow_add_s=1.5))
+    feed(s, make_msgs(0))
+    assert wait_for(lambda: s.status().state == SessionState.REGISTERING.value, 10)
+    future = s.request_save(tmp_path / "results")  # waits behind the slow registration
+    assert s.stop(30)
+    with pytest.raises(PoseProbeError, match="save: the session stopped before it ran"):
+        future.result(timeout=5)
+
+
 def test_train_scene_needs_two_registered_keyframes():
     s, rec, _ = session()
     try:

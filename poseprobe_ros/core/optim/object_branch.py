@@ -590,10 +590,11 @@ class ObjectBranch:
 
 
 
-def learned_object_branch(config, half_extents: np.ndarray, template_resolution: int = 96) -> ObjectBranch:
-    """`PoseProbePipeline(object_branch_factory=...)`: the paper's object branch (ObjectBranchConfig defaults) on a
-    cuboid template of the pipeline's fitted extents, on the pipeline's device."""
+def learned_object_branch(config, half_extents: np.ndarray, template_resolution: int = 96,
+                          branch_config: ObjectBranchConfig | None = None) -> ObjectBranch:
+    """`PoseProbePipeline(object_branch_factory=...)`: the paper's object branch (ObjectBranchConfig defaults
+    unless `branch_config`) on a cuboid template of the pipeline's fitted extents, on the pipeline's device."""
     from ..probe.template import CuboidTemplate
 
-    return ObjectBranch(ObjectBranchConfig(), CuboidTemplate(np.asarray(half_extents, dtype=np.float64),
-                                                             template_resolution), device=config.device)
+    template = CuboidTemplate(np.asarray(half_extents, dtype=np.float64), template_resolution)
+    return ObjectBranch(branch_config or ObjectBranchConfig(), template, device=config.device)

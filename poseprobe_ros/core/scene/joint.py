@@ -14,9 +14,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Sequence
 
+import numpy as np
 import torch
 
 from ..optim.object_branch import Stage
+from ..types import Frame
 
 
 @dataclass
@@ -66,4 +68,34 @@ class JointObject:
         self.branch.end_step()
 
 
-__all__ = ["JointObject"]
+def joint_object_from_pipeline(pipeline, frames: Sequence[Frame], poses: Sequence[np.ndarray],
+                               weight: float = 1.0) -> JointObject:
+    """A fresh learned object branch on the pose pipeline's result, for the joint training: the pipeline's
+    probe extents as its cuboid template, `frames` (registered keyframes) at `poses`, the pipeline's probe
+    matches between them.
+
+    Without the object branch's L-BFGS pose solve: the poses come from the pipeline's shape-free bundle
+    adjustment, and the solve fits them to the matches lifted onto the (still cuboid) template instead --
+    on DTU scan37, whose probe is bricks with tools on top, it took them from 1.8 to 7.1 deg. For the same
+    reason the branch is built here and not run inside the pipeline's refinement (0.92 -> 1.80 deg there).
+
+    Args:
+        pipeline: a `core.pipeline.PoseProbePipeline` that registered the frames.
+    """
+    from ..optim.object_branch import ObjectBranchConfig, learned_object_branch
+
+    index = {e.stamp: i for i, e in enumerate(pipeline.estimates())}
+    unknown = [str(f.stamp) for f in frames if f.stamp not in index]
+    if unknown:
+        raise ValueError(f"joint training: frames {unknown} are not views of the pipeline")
+    config = ObjectBranchConfig()
+    config.optim.pose_lbfgs_iters = 0
+    branch = learned_object_branch(pipeline.config, pipeline.half_extents, branch_config=config)
+    ids = [index[f.stamp] for f in frames]
+    for i, f, T in zip(ids, frames, poses):
+        branch.add_view(i, f, np.asarray(T, dtype=np.float64))
+    branch.set_matches(pipeline.pair_matches())
+    return JointObject(branch, ids, weight)
+
+
+__all__ = ["JointObject", "joint_object_from_pipeline"]
