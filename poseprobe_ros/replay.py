@@ -56,9 +56,9 @@ class ReplayOptions:
     scene_downscale: int = 1
     """The scene stage trains and renders at 1/N of the keyframes' resolution."""
     scene_refine_poses: bool = False
-    """Refine the keyframe poses jointly with the scene model (the paper's joint training; off by default,
-    BENCHMARKS.md: on DTU it did not improve the pipeline's poses and, with the grid pyramid, worsened
-    their translation)."""
+    """Refine the keyframe poses with the scene model's losses (off by default, BENCHMARKS.md: on DTU it did not
+    improve the pipeline's poses measurably and, with the grid pyramid, worsened their translation).
+    `scene_joint` refines them too (with both branches' losses) and takes precedence."""
     scene_probe_depth: bool = False
     """Give the scene stage the probe's depth maps (the pipeline's probe shape seen from each keyframe) as a
     dense depth prior on the probe mask (`stage.fit_scene(probe_depths=...)`; off by default, BENCHMARKS.md)."""

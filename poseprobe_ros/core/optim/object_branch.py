@@ -589,7 +589,6 @@ class ObjectBranch:
         }
 
 
-
 def learned_object_branch(config, half_extents: np.ndarray, template_resolution: int = 96,
                           branch_config: ObjectBranchConfig | None = None) -> ObjectBranch:
     """`PoseProbePipeline(object_branch_factory=...)`: the paper's object branch (ObjectBranchConfig defaults

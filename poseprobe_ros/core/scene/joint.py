@@ -67,9 +67,19 @@ class JointObject:
         self.branch.optimizer.step()
         self.branch.end_step()
 
+    def warm_up(self, steps: int) -> None:
+        """`steps` steps of L_Obj alone with the poses held: the probe's shape leaves the cuboid template
+        before its L_GeoObj (matches lifted onto that shape) pulls on the cameras."""
+        for _ in range(int(steps)):
+            self.zero_grad()
+            total, _ = self.branch.loss()
+            if torch.is_tensor(total) and total.requires_grad:
+                total.backward()
+            self.step()
+
 
 def joint_object_from_pipeline(pipeline, frames: Sequence[Frame], poses: Sequence[np.ndarray],
-                               weight: float = 1.0) -> JointObject:
+                               weight: float = 1.0, warmup_steps: int = 0) -> JointObject:
     """A fresh learned object branch on the pose pipeline's result, for the joint training: the pipeline's
     probe extents as its cuboid template, `frames` (registered keyframes) at `poses`, the pipeline's probe
     matches between them.
@@ -81,6 +91,7 @@ def joint_object_from_pipeline(pipeline, frames: Sequence[Frame], poses: Sequenc
 
     Args:
         pipeline: a `core.pipeline.PoseProbePipeline` that registered the frames.
+        warmup_steps: object-branch steps with the poses held before the joint training (`JointObject.warm_up`).
     """
     from ..optim.object_branch import ObjectBranchConfig, learned_object_branch
 
@@ -95,7 +106,9 @@ def joint_object_from_pipeline(pipeline, frames: Sequence[Frame], poses: Sequenc
     for i, f, T in zip(ids, frames, poses):
         branch.add_view(i, f, np.asarray(T, dtype=np.float64))
     branch.set_matches(pipeline.pair_matches())
-    return JointObject(branch, ids, weight)
+    joint = JointObject(branch, ids, weight)
+    joint.warm_up(warmup_steps)
+    return joint
 
 
 __all__ = ["JointObject", "joint_object_from_pipeline"]

@@ -85,3 +85,13 @@ def test_joint_training_refuses_poses_that_are_not_the_branch_s(object_branch):
         fit_scene(scene.frames, scene.T_probe_camera, _stage_config(), joint=JointObject(branch, [4, 5, 6]))
     with pytest.raises(ValueError, match=r"views \[9\] are not in the object branch"):
         JointObject(branch, [4, 5, 9])
+
+
+def test_warm_up_trains_the_probe_with_the_poses_held(object_branch):
+    scene, branch = object_branch
+    joint = JointObject(branch, view_ids=[4, 5, 6])
+    poses = [branch.T_probe_camera(v) for v in joint.view_ids]
+    grid = branch.field.feature_grid.detach().clone()
+    joint.warm_up(3)
+    assert all(np.array_equal(a, branch.T_probe_camera(v)) for a, v in zip(poses, joint.view_ids))
+    assert not torch.equal(branch.field.feature_grid.detach(), grid)
