@@ -187,12 +187,23 @@ def test_bag_through_node_poses_renders_accuracy_and_sigterm(dds, tmp_path):
             return Parameter(name=name, value=ParameterValue(type=kind, **{field: value}))
 
         reply = call(node.create_client(SetParameters, "/probe_node/set_parameters"), SetParameters.Request(
-            parameters=[number("scene_budget_s", 2.0), number("scene_downscale", 4, ParameterType.PARAMETER_INTEGER)]))
+            parameters=[number("scene_budget_s", 15.0), number("scene_downscale", 4, ParameterType.PARAMETER_INTEGER)]))
         assert all(r.successful for r in reply.results), [r.reason for r in reply.results]
+        train_client = node.create_client(Trigger, "/probe_node/train_scene")
+        assert train_client.wait_for_service(timeout_sec=30)
+        training = train_client.call_async(Trigger.Request())
+        assert rosutil.spin_until(executor, lambda: listener.last_values().get("scene_model") == "training", 60), \
+            rosutil.tail(node_log)
+        # While the scene trains the other services answer (the training has a thread and a callback group of
+        # its own); a forced keyframe here only arms the next frame.
+        armed = call(node.create_client(Trigger, "/probe_node/add_keyframe"), Trigger.Request(), timeout=10.0)
+        assert armed.message and not training.done()
         with listener.lock:
             n_images = len(listener.images)
-        trained = call(node.create_client(Trigger, "/probe_node/train_scene"), Trigger.Request(), timeout=300.0)
+        assert rosutil.spin_until(executor, training.done, 300.0), rosutil.tail(node_log)
+        trained = training.result()
         assert trained.success and "scene model trained on 3 keyframes" in trained.message, trained.message
+        assert rosutil.spin_until(executor, lambda: listener.last_values().get("scene_model") == "trained", 30)
         assert rosutil.spin_until(executor, lambda: len(listener.images) > n_images, 30), rosutil.tail(node_log)
     finally:
         code = rosutil.stop(proc, signal.SIGTERM, timeout=60)
