@@ -319,7 +319,7 @@ class ProbeSession:
         self._mesh_dirty = False
         self._scene = None  # (trained SceneBranch, its training metrics) after ~/train_scene
         self._scene_job: _SceneJob | None = None  # the training in progress (under the lock)
-        self._scene_note = "none"  # SessionStatus.scene once no job runs (under the lock)
+        self._scene_failure = ""  # why the latest ~/train_scene failed, "" if it did not (under the lock)
         # Status fields (under the lock).
         self._state = SessionState.STARTING
         self._iteration = 0
@@ -549,7 +549,7 @@ class ProbeSession:
                 counters=dict(self._counters),
                 latency_first_pose_s=[k.first_pose_s for k in self._keyframes],
                 latency_refined_s=[k.refined_s for k in self._keyframes],
-                scene="training" if self._scene_job is not None else self._scene_note,
+                scene=self._scene_state(),
             )
 
     def _publish_status(self, force: bool = False) -> None:
@@ -629,7 +629,7 @@ class ProbeSession:
             pending, self._commands = list(self._commands), deque()
         for name, payload, future in pending:
             if name == "adopt_scene":
-                self._finish_scene_job(payload[0], self._scene_note)
+                self._finish_scene_job(payload[0])
             if not future.done():
                 future.set_exception(PoseProbeError(f"{name}: the session stopped before it ran"))
 
@@ -730,7 +730,7 @@ class ProbeSession:
             self._last_problem = ""
             self._last_rejection = ""
             self._scene = None
-            self._scene_note = "none"
+            self._scene_failure = ""
             if self._scene_job is not None:
                 self._scene_job.cancel.set()  # its keyframes are gone; it stops at its next step
             self._counters["resets"] += 1
@@ -948,11 +948,8 @@ class ProbeSession:
                                      "the previous scene model, if any, stays")
             metrics["keyframes"] = len(posed)
         except Exception as exc:
-            if job.cancel.is_set():
-                note = self._scene_note  # the reset already said what there is
-            else:
-                note = ("trained" if self._scene is not None else "none") + f"; last training failed: {exc}"
-            self._finish_scene_job(job, note)
+            # a cancelled training is not a failure: the reset already said what there is
+            self._finish_scene_job(job, None if job.cancel.is_set() else str(exc))
             job.future.set_exception(exc)
             self._log("error", f"train_scene failed: {type(exc).__name__}: {exc}")
             return
@@ -962,22 +959,29 @@ class ProbeSession:
                 self._commands.append(("adopt_scene", (job, branch, metrics), job.future))
                 self._wake.notify_all()
                 return
-        self._finish_scene_job(job, self._scene_note)
+        self._finish_scene_job(job)
         job.future.set_exception(PoseProbeError("train_scene: the session stopped before the model was adopted"))
 
-    def _finish_scene_job(self, job: _SceneJob, note: str) -> None:
+    def _finish_scene_job(self, job: _SceneJob, failure: str | None = None) -> None:
+        """The job is over; `failure` (or "" after a success) replaces the last failure when given."""
         with self._lock:
             if self._scene_job is job:
                 self._scene_job = None
-                self._scene_note = note
+                if failure is not None:
+                    self._scene_failure = failure
         self._publish_status(force=True)
+
+    def _scene_state(self) -> str:
+        """SessionStatus.scene (under the lock)."""
+        state = "training" if self._scene_job is not None else "trained" if self._scene is not None else "none"
+        return state + (f"; last training failed: {self._scene_failure}" if self._scene_failure else "")
 
     def _adopt_scene(self, job: _SceneJob, branch, metrics: dict) -> str:
         if job.cancel.is_set():  # a reset came between the end of the training and now
-            self._finish_scene_job(job, self._scene_note)
+            self._finish_scene_job(job)
             raise PoseProbeError("train_scene: cancelled by a reset; the model was dropped")
         self._scene = (branch, metrics)
-        self._finish_scene_job(job, "trained")
+        self._finish_scene_job(job, "")
         self._render_latest()
         return (f"scene model trained on {metrics['keyframes']} keyframes: {metrics['train_steps']} steps in "
                 f"{metrics['train_wall_s']:.0f} s at {metrics['resolution'][0]}x{metrics['resolution'][1]}; "

@@ -224,8 +224,8 @@ def _fit_downscaled(frames: Sequence[Frame], poses: Sequence[np.ndarray], cfg: S
         priors, probe_note = _merge_probe_depths(priors, probe)
         note += f"; {probe_note}"
         say(f"scene stage: {probe_note}")
-    if joint is not None:
-        pose_fn, deltas = None, None
+    if joint is not None:  # the object branch's poses, shared by both branches
+        pose_fn, deltas = joint.pose_fn, joint.pose_parameters()
     else:
         pose_fn, deltas = _pose_deltas(poses, cfg.device) if cfg.refine_poses else (poses, None)
     branch, stats = train_scene(frames, pose_fn, replace(cfg.branch, device=cfg.device), budget_s=cfg.budget_s,

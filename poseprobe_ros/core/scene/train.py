@@ -72,16 +72,12 @@ def train_scene(frames: Sequence[Frame], poses, config: SceneBranchConfig | None
         depth_priors: {view index: [H,W] camera z of the undistorted view, 0 = unknown} (plane sweep).
         should_stop: polled every step; True ends the training there (the branch keeps what it learned).
         joint: the learned object branch to train with it (L = lambda L_Obj + L_Sce, core/scene/joint.py);
-            it supplies the poses and their parameters (`poses` and `pose_parameters` must then be None).
+            pass its poses too (`poses=joint.pose_fn, pose_parameters=joint.pose_parameters()`).
     Returns:
         the trained branch and its stats.
     """
     torch.set_flush_denormal(True)
     config = config or SceneBranchConfig()
-    if joint is not None:
-        if poses is not None or pose_parameters is not None:
-            raise ValueError("joint training: the object branch supplies the poses; pass poses=None")
-        poses, pose_parameters = joint.pose_fn, joint.pose_parameters()
     pose_fn = poses if callable(poses) else fixed_pose_fn(poses)
     if max_steps is not None:
         config = replace(config, total_steps=int(max_steps))
