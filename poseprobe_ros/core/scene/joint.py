@@ -41,7 +41,10 @@ class JointObject:
             raise ValueError(f"joint training: views {missing} are not in the object branch "
                              f"(it has {sorted(self.branch.views)})")
         if self.branch.stage is not Stage.JOINT:
-            self.branch.begin_joint()  # every view is in: DeformNet trains too (the object branch's joint stage)
+            # DeformNet trains only in the object branch's joint stage; entering it is the caller's step
+            # (`begin_joint()`, once every view is in), not a side effect of building this wrapper.
+            raise ValueError(f"joint training: the object branch is in stage {self.branch.stage.name}, "
+                             "not JOINT; call its begin_joint() once every view is added")
 
     def pose_fn(self, index: int) -> torch.Tensor:
         """T_probe_camera [4,4] of scene view `index`, differentiable in the object branch's pose delta."""
@@ -106,6 +109,7 @@ def joint_object_from_pipeline(pipeline, frames: Sequence[Frame], poses: Sequenc
     for i, f, T in zip(ids, frames, poses):
         branch.add_view(i, f, np.asarray(T, dtype=np.float64))
     branch.set_matches(pipeline.pair_matches())
+    branch.begin_joint()  # every view is in
     joint = JointObject(branch, ids, weight)
     joint.warm_up(warmup_steps)
     return joint

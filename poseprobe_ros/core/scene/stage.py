@@ -115,24 +115,21 @@ def probe_depth_prior(frame: Frame, probe_depth: np.ndarray, factor: int) -> np.
 
     Args:
         frame: the keyframe at full resolution (its mask says where the probe is seen, not occluded).
-        probe_depth: camera z of the probe's surface from this keyframe's pose, 0 = no hit: [H/factor,
-            W/factor] as `render_probe_depths` casts it, or [H,W] (then subsampled like the mask).
+        probe_depth: camera z of the probe's surface from this keyframe's pose, 0 = no hit, cast at the
+            stage's camera as `render_probe_depths` does: [H/factor, W/factor].
     Returns:
         [H/factor, W/factor] float32, 0 = no probe depth.
     """
     from ..geometry.camera import undistort_image
 
     h, w = frame.camera.height // factor, frame.camera.width // factor
-    if probe_depth.shape not in (frame.mask.shape, (h, w)):
-        raise ValueError(f"probe depth {probe_depth.shape} of {frame.stamp} is neither the mask's {frame.mask.shape} "
-                         f"nor the stage's {(h, w)}")
-
-    def subsample(a: np.ndarray) -> np.ndarray:  # the full-resolution pixel nearest each small pixel's centre
-        return a if factor == 1 else a[factor // 2: h * factor: factor, factor // 2: w * factor: factor]
-
-    mask = subsample(undistort_image((frame.mask > 0).astype(np.uint8), frame.camera, nearest=True) > 0)
-    z = probe_depth if probe_depth.shape == (h, w) else subsample(probe_depth)
-    return np.ascontiguousarray(np.where(mask & np.isfinite(z), z, 0.0), dtype=np.float32)
+    if probe_depth.shape != (h, w):
+        raise ValueError(f"probe depth {probe_depth.shape} of {frame.stamp} is not at the stage's resolution "
+                         f"{(h, w)} (1/{factor}; cast it with render_probe_depths)")
+    mask = undistort_image((frame.mask > 0).astype(np.uint8), frame.camera, nearest=True) > 0
+    if factor > 1:  # the full-resolution mask pixel nearest each small pixel's centre
+        mask = mask[factor // 2: h * factor: factor, factor // 2: w * factor: factor]
+    return np.ascontiguousarray(np.where(mask & np.isfinite(probe_depth), probe_depth, 0.0), dtype=np.float32)
 
 
 def render_probe_depths(render: Callable[[np.ndarray, CameraIntrinsics], tuple], frames: Sequence[Frame],
@@ -174,7 +171,7 @@ def fit_scene(frames: Sequence[Frame], poses: Sequence[np.ndarray], config: Scen
     poses of `joint.view_ids` (checked); the metrics' T_probe_camera are its poses afterwards.
 
     `probe_depths` (opt-in): per keyframe, the probe's camera-z map of the undistorted view (0 = no probe) at
-    the stage's resolution (`render_probe_depths`) or the full one. They fill the dense depth prior on the
+    the stage's resolution (`render_probe_depths`). They fill the dense depth prior on the
     probe's mask wherever the plane sweep found no depth: the probe's estimated shape constrains the scene
     there too -- as far as that shape is right (BENCHMARKS.md: a cuboid on DTU's bricks-and-tools probe cost
     1.3 dB).

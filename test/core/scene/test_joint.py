@@ -87,6 +87,17 @@ def test_joint_training_refuses_poses_that_are_not_the_branch_s(object_branch):
         JointObject(branch, [4, 5, 9])
 
 
+def test_joint_training_wants_the_object_branch_in_its_joint_stage():
+    scene = make_box_scene(n_views=3, width=96, height=72)
+    branch = ObjectBranch(ObjectBranchConfig(), CuboidTemplate(scene.half_extents, 24))
+    for v in (4, 5, 6):
+        branch.add_view(v, scene.frames[v - 4], scene.T_probe_camera[v - 4])
+    with pytest.raises(ValueError, match="not JOINT; call its begin_joint"):
+        JointObject(branch, [4, 5, 6])  # building the wrapper does not switch the branch's stage behind its back
+    branch.begin_joint()
+    assert JointObject(branch, [4, 5, 6]).view_ids == [4, 5, 6]
+
+
 def test_warm_up_trains_the_probe_with_the_poses_held(object_branch):
     scene, branch = object_branch
     joint = JointObject(branch, view_ids=[4, 5, 6])

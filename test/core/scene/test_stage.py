@@ -62,12 +62,10 @@ def test_probe_depth_prior_keeps_the_probe_mask_and_downscales():
     z[0, 0] = np.nan
     full = probe_depth_prior(_frame(mask), z, 1)
     assert np.array_equal(full > 0, mask) and np.all(full[mask] == 2.0)  # off the mask: another surface occludes
-    half = probe_depth_prior(_frame(mask), z, 2)
-    assert half.shape == (4, 6) and np.array_equal(half > 0, mask[1::2, 1::2])
-    cast_small = probe_depth_prior(_frame(mask), np.full((4, 6), 2.0, np.float32), 2)  # as render_probe_depths casts
-    assert np.array_equal(cast_small, half)
-    with pytest.raises(ValueError, match="neither the mask's"):
-        probe_depth_prior(_frame(mask), np.ones((5, 6), np.float32), 2)
+    half = probe_depth_prior(_frame(mask), np.full((4, 6), 2.0, np.float32), 2)  # as render_probe_depths casts
+    assert half.shape == (4, 6) and np.array_equal(half > 0, mask[1::2, 1::2]) and np.all(half[half > 0] == 2.0)
+    with pytest.raises(ValueError, match="not at the stage's resolution"):
+        probe_depth_prior(_frame(mask), z, 2)  # a full-resolution map at a downscaled stage
 
 
 def test_probe_depths_are_cast_at_the_stage_resolution():
