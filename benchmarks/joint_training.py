@@ -21,10 +21,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -37,6 +35,7 @@ from poseprobe_ros.bagio.reader import read_capture_bag  # noqa: E402
 from poseprobe_ros.core.pipeline import estimate_capture  # noqa: E402
 from poseprobe_ros.core.scene.joint import joint_object_from_pipeline  # noqa: E402
 from poseprobe_ros.core.scene.stage import SceneStageConfig, run_scene_stage  # noqa: E402
+from run_header import run_header  # noqa: E402
 
 DEFAULT_BAGS = [str(Path(__file__).resolve().parents[2] / "shared" / "bags" / b)
                 for b in ("dtu_scan37_3view.mcap", "synth_box_3view.mcap")]
@@ -95,8 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         run = run_bag(bag, args.modes, args.steps, args.downscale, args.weight, args.warmup_steps,
                       lambda s: print(s, flush=True))
         old = json.loads(args.out.read_text()) if args.merge and args.out.exists() else {"runs": []}
-        results = {"machine": f"{platform.node()} {os.cpu_count()} cpu, torch {torch.__version__}, 1 thread",
-                   "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        results = {**run_header(threads=1),
                    "runs": [r for r in old["runs"] if r["bag"] != run["bag"]] + [run]}
         args.out.write_text(json.dumps(results, indent=1))
         args.merge = True  # the next bag of this process keeps this one

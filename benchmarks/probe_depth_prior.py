@@ -14,10 +14,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -29,6 +27,7 @@ import torch  # noqa: E402
 from poseprobe_ros.bagio.reader import read_capture_bag  # noqa: E402
 from poseprobe_ros.core.pipeline import estimate_capture  # noqa: E402
 from poseprobe_ros.core.scene.stage import SceneStageConfig, render_probe_depths, run_scene_stage  # noqa: E402
+from run_header import run_header  # noqa: E402
 
 DEFAULT_BAGS = [str(Path(__file__).resolve().parents[2] / "shared" / "bags" / b)
                 for b in ("synth_box_3view.mcap", "dtu_scan37_3view.mcap")]
@@ -68,8 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     torch.manual_seed(0)
     torch.set_num_threads(1)
-    results = {"machine": f"{platform.node()} {os.cpu_count()} cpu, torch {torch.__version__}, 1 thread",
-               "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "runs": []}
+    results = {**run_header(threads=1), "runs": []}
     for bag in args.bags:
         results["runs"].append(run_bag(bag, args.steps, lambda s: print(s, flush=True)))
         args.out.write_text(json.dumps(results, indent=1))

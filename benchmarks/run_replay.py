@@ -13,13 +13,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import resource
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from run_header import run_header
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_BAG = ROOT.parent / "shared" / "bags" / "dtu_scan37_3view.mcap"
@@ -45,8 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     result = {
         "command": f"replay_bag {args.bag.name} --out DIR --scene-budget-s {args.scene_budget_s:g} --no-progress"
                    + (" --scene-refine-poses" if args.scene_refine_poses else ""),
-        "machine": f"{platform.node()} {os.cpu_count()} cpu, load {os.getloadavg()[0]:.1f} at the end",
-        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        **run_header(load=True),  # taken at the end of the replay
         "wall_s_total": round(wall, 1),
         "max_rss_mb": round(rss_mb),
         "pose_errors": metrics.get("pose_errors"),

@@ -12,9 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -27,11 +25,12 @@ import torch  # noqa: E402
 from poseprobe_ros.bagio.reader import read_capture_bag  # noqa: E402
 from poseprobe_ros.core.geometry.quaternion import pose_to_matrix  # noqa: E402
 from poseprobe_ros.core.novel_view_eval import (  # noqa: E402
-    NovelViewEvalConfig, align_training_poses, evaluate_novel_views, identity_sim3, probe_from_world)
+    NovelViewEvalConfig, align_training_poses, identity_sim3, probe_from_world)
 from poseprobe_ros.core.scene.branch import SceneBranchConfig  # noqa: E402
 from poseprobe_ros.core.scene.plane_sweep import PlaneSweepConfig  # noqa: E402
 from poseprobe_ros.core.scene.stage import SceneStageConfig, run_scene_stage  # noqa: E402
 from config_overrides import apply_override  # noqa: E402
+from run_header import run_header  # noqa: E402
 
 DEFAULT_BAGS = [str(Path(__file__).resolve().parents[2] / "shared" / "bags" / b) for b in ("dtu_scan37_3view.mcap", "synth_box_3view.mcap")]
 
@@ -158,8 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     threads = args.threads or (1 if os.getloadavg()[0] > (os.cpu_count() or 1) else torch.get_num_threads())
     torch.set_num_threads(threads)
     eval_cfg = NovelViewEvalConfig(test_time_steps=args.test_time_steps)
-    results = {"machine": f"{platform.node()} {os.cpu_count()} cpu, torch {torch.__version__}, "
-                          f"{threads} threads, load {os.getloadavg()[0]:.1f}", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+    results = {**run_header(threads=threads, load=True),
                "overrides": args.set, "max_steps": args.max_steps, "runs": []}
     for k, bag in enumerate(args.bags):
         tum = Path(args.poses_tum[k]) if args.poses_tum else None

@@ -16,10 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -32,6 +29,7 @@ from poseprobe_ros.core.novel_view_eval import NovelViewEvalConfig  # noqa: E402
 from poseprobe_ros.core.scene.branch import SceneBranchConfig  # noqa: E402
 from poseprobe_ros.core.scene.plane_sweep import PlaneSweepConfig  # noqa: E402
 from run_scene import run_bag  # noqa: E402
+from run_header import run_header  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_BAGS = [str(ROOT.parent / "shared" / "bags" / "dtu_scan37_3view.mcap")]
@@ -61,8 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     torch.manual_seed(0)
     torch.set_num_threads(1)  # comparable step costs on a shared box
-    results = {"machine": f"{platform.node()} {os.cpu_count()} cpu, torch {torch.__version__}, 1 thread",
-               "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "steps": args.steps,
+    results = {**run_header(threads=1), "steps": args.steps,
                "downscale": args.downscale, "poses": "ground truth", "rows": []}
     variants = {name: VARIANTS[name] for name in (args.variants if args.variants is not None else VARIANTS)}
     for spec in args.extra:
