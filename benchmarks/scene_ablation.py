@@ -83,6 +83,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{row['bag']:24s} {name:32s} steps {row['steps']:5d}  PSNR {row['psnr']:.2f}  SSIM {row['ssim']:.3f}",
                   flush=True)
             results["rows"].append(row)
+            base = res["novel_view"]["model_free_baselines"]  # the same for every variant of a bag
+            results.setdefault("model_free_baselines", {})[res["bag"]] = {
+                "mean_colour_psnr": base["mean_colour_psnr"], "nearest_view_psnr": base["nearest_view_psnr"]}
             args.out.write_text(json.dumps(results, indent=1))
     return 0
 

@@ -23,7 +23,7 @@ from .geometry.se3 import se3_exp
 from .scene.branch import SceneBranch
 from .scene.metrics import lpips_or_reason, psnr, ssim
 from .scene.sampling import render_rays
-from .types import EvalView
+from .types import EvalView, Frame
 
 
 def probe_from_world(sim3: Sim3, T_world_camera: np.ndarray) -> np.ndarray:
@@ -154,3 +154,33 @@ def evaluate_novel_views(branch: SceneBranch, eval_views: list[EvalView], sim3: 
         }
     metrics["wall_s"] = time.perf_counter() - t0
     return metrics, renders
+
+
+def model_free_baselines(frames: list[Frame], T_world_camera_train: list[np.ndarray | None],
+                         eval_views: list[EvalView]) -> dict:
+    """PSNR/SSIM that held-out views get from images alone, no scene model: the scale a render's score needs.
+
+    * "mean_colour": a constant image of the training views' mean colour;
+    * "nearest_view": the training image whose optical axis is closest to the held-out one, unwarped
+      (None where a training pose is unknown or the image sizes differ).
+    Both undistorted like the references `evaluate_novel_views` scores.
+    """
+    train = [undistort_image(f.rgb, f.camera)[..., :3] for f in frames]
+    mean = np.mean([t.reshape(-1, 3).astype(np.float64).mean(0) for t in train], axis=0)
+    per_view = []
+    for ev in eval_views:
+        reference = undistort_image(ev.rgb, ev.camera)[..., :3]
+        constant = np.broadcast_to(np.round(mean).astype(np.uint8), reference.shape)
+        entry = {"stamp": ev.stamp.to_tum(), "mean_colour": {"psnr": psnr(constant, reference),
+                                                                "ssim": ssim(constant, reference)}, "nearest_view": None}
+        axes = [None if T is None else np.asarray(T)[:3, 2] for T in T_world_camera_train]
+        if all(a is not None for a in axes):
+            k = int(np.argmax([a @ np.asarray(ev.T_world_camera)[:3, 2] for a in axes]))
+            if train[k].shape == reference.shape:
+                entry["nearest_view"] = {"stamp": frames[k].stamp.to_tum(), "psnr": psnr(train[k], reference),
+                                         "ssim": ssim(train[k], reference)}
+        per_view.append(entry)
+    nearest = [v["nearest_view"]["psnr"] for v in per_view if v["nearest_view"] is not None]
+    return {"per_view": per_view,
+            "mean_colour_psnr": float(np.mean([v["mean_colour"]["psnr"] for v in per_view])) if per_view else None,
+            "nearest_view_psnr": float(np.mean(nearest)) if nearest and len(nearest) == len(per_view) else None}

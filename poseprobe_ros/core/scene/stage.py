@@ -14,7 +14,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from ..geometry.se3 import rotation_angle_deg
-from ..novel_view_eval import NovelViewEvalConfig, align_training_poses, evaluate_novel_views
+from ..novel_view_eval import NovelViewEvalConfig, align_training_poses, evaluate_novel_views, model_free_baselines
 from ..types import CameraIntrinsics, EvalView, Frame, GroundTruth
 from .branch import SceneBranchConfig
 from .joint import JointObject
@@ -313,6 +313,7 @@ def run_scene_stage(frames: Sequence[Frame], poses: Sequence[np.ndarray], out_di
         sim3 = sim3 if sim3 is not None else align_training_poses(poses, gt_train)
         eval_views = _downscaled_eval_views(ground_truth.eval_views, cfg.downscale)
         metrics["novel_view"], held_out = evaluate_novel_views(branch, eval_views, sim3, cfg.evaluation)
+        metrics["novel_view"]["model_free_baselines"] = model_free_baselines(frames, gt_train, eval_views)
     write_renders(out_dir, branch, keyframes, held_out)
     metrics["wall_s"] = time.perf_counter() - t0
     return metrics, branch
