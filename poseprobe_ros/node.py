@@ -79,6 +79,7 @@ PARAMETERS: dict[str, _Param] = {
     "save_render_scale": _Param("session", "save_render_scale", "~/save renders/ resolution / view resolution"),
     "scene_budget_s": _Param("session", "scene_budget_s", "~/train_scene: training budget of the scene model (s)"),
     "scene_downscale": _Param("session", "scene_downscale", "~/train_scene: scene model resolution = keyframes' / N"),
+    "scene_probe_depth": _Param("session", "scene_probe_depth", "~/train_scene: the probe's shape fills the depth prior on its mask"),
     "pose_period_s": _Param("session", "pose_period_s", "least time between pose re-publications inside a chunk"),
     "mesh_period_s": _Param("session", "mesh_period_s", "least time between probe marker publications"),
     "min_mask_fraction": _Param("selection", "min_mask_fraction", "probe area / image area for 'probe visible'"),

@@ -88,6 +88,9 @@ class SessionConfig:
     """~/train_scene: wall-clock budget (seconds) of the scene model's training on the registered keyframes."""
     scene_downscale: int = 2
     """~/train_scene: the scene model trains at 1/N of the keyframes' resolution (CPU cost grows with pixels)."""
+    scene_probe_depth: bool = False
+    """~/train_scene: the probe's estimated shape fills the scene's depth prior on its mask where the plane
+    sweep found none (opt-in: it helps as far as that shape is right; core/scene/README.md)."""
     pose_period_s: float = 0.5
     """Least time between pose re-publications from inside a refinement chunk."""
     mesh_period_s: float = 10.0
@@ -917,18 +920,24 @@ class ProbeSession:
         posed = self.registered_keyframes()
         if len(posed) < 2:
             raise RegistrationError(f"train_scene: needs at least 2 registered keyframes, have {len(posed)}")
+        with self._lock:  # only the worker starts trainings: nothing can start one between here and below
+            running = self._scene_job
+        if running is not None:
+            raise PoseProbeError(f"train_scene: a training on {running.keyframes} keyframes is still running; "
+                                 "wait for its reply")
+        # Cast here, in the worker: the pipeline's probe is the worker's (a few seconds at the stage's size).
+        probe_depths = self.probe_depth_maps(posed, self.config.scene_downscale) if self.config.scene_probe_depth \
+            else None
+        job = _SceneJob(future, len(posed))
+        job.thread = threading.Thread(target=self._train_scene, args=(job, posed, probe_depths),
+                                      name="poseprobe-scene", daemon=True)
         with self._lock:
-            if self._scene_job is not None:
-                raise PoseProbeError(f"train_scene: a training on {self._scene_job.keyframes} keyframes is "
-                                     "still running; wait for its reply")
-            job = _SceneJob(future, len(posed))
-            job.thread = threading.Thread(target=self._train_scene, args=(job, posed), name="poseprobe-scene",
-                                          daemon=True)
             self._scene_job = job
         self._publish_status(force=True)
         job.thread.start()
 
-    def _train_scene(self, job: _SceneJob, posed: list[tuple[Frame, np.ndarray]]) -> None:
+    def _train_scene(self, job: _SceneJob, posed: list[tuple[Frame, np.ndarray]],
+                     probe_depths: list[np.ndarray] | None = None) -> None:
         """The training thread: fit the scene, then hand the model to the worker (it owns `_scene`)."""
         import torch
 
@@ -941,7 +950,8 @@ class ProbeSession:
         try:
             branch, metrics = fit_scene([f for f, _ in posed], [T for _, T in posed], cfg,
                                         log=lambda text: self._log("info", text),
-                                        should_stop=lambda: self._stop.is_set() or job.cancel.is_set())
+                                        should_stop=lambda: self._stop.is_set() or job.cancel.is_set(),
+                                        probe_depths=probe_depths)
             if metrics["stopped"]:
                 why = "a reset" if job.cancel.is_set() else "the session stopping"
                 raise PoseProbeError(f"train_scene: stopped at step {metrics['train_steps']} by {why}; "

@@ -425,6 +425,31 @@ def test_train_scene_serves_scene_model_renders(tmp_path):
         s.stop(5)
 
 
+def test_train_scene_takes_the_probe_depth_prior_when_asked(tmp_path):
+    """scene_probe_depth: the probe's depth, cast at the scene stage's resolution, fills the depth prior on the
+    probe mask (off by default: the first training's note has no probe depth)."""
+    import json
+
+    s, rec, st = _three_frames(ScriptedPipeline())  # its probe renders depth 1 everywhere
+    casts = []
+    probe_depth_maps = s.probe_depth_maps
+    s.probe_depth_maps = lambda posed, downscale: casts.append((len(posed), downscale)) or \
+        probe_depth_maps(posed, downscale)
+    try:
+        def note() -> str:
+            out = s.request_save(tmp_path / "results").result(timeout=120)
+            return json.loads((out / "metrics.json").read_text())["scene"]["matches"]
+
+        s.update_config(scene_budget_s=2.0, scene_downscale=2)
+        s.request_train_scene().result(timeout=180)
+        assert "probe depth" not in note() and not casts
+        s.update_config(scene_probe_depth=True)
+        s.request_train_scene().result(timeout=180)
+        assert "probe depth added on" in note() and casts == [(3, 2)]
+    finally:
+        s.stop(5)
+
+
 def test_stop_cuts_a_long_train_scene_short():
     """Shutting the node down does not wait for the scene budget: the training stops and says so."""
     s, rec, st = _three_frames(ScriptedPipeline())
