@@ -53,28 +53,17 @@ class SceneStageConfig:
     device: str = "cpu"
 
 
-def full_image_matches(frames: Sequence[Frame], device: str = "cpu", factor: int = 1) -> tuple[list, str]:
-    """(index_a, index_b, Matches) over every pair, whole images, and a one-line note.
-
-    `frames` at full resolution; the pixels are returned at 1/factor (the stage's `downscale_frame` images).
-    Why match at full resolution: the matcher finds 4-8x fewer matches on half-size images (DTU scan37 829 ->
-    201, the synthetic box 329 -> 41 over 3 pairs), and they feed L_GeoSce, the match depth prior and the
-    plane sweep's depth range.
-    """
-    from ..init.matching import Matcher, MatcherConfig, Matches
-
-    def small(uv: np.ndarray) -> np.ndarray:  # pixel centres map as in downscale_frame's K
-        return (np.asarray(uv, dtype=np.float64) + 0.5) / factor - 0.5
+def full_image_matches(frames: Sequence[Frame], device: str = "cpu") -> tuple[list, str]:
+    """(index_a, index_b, Matches) over every pair, whole images, and a one-line note."""
+    from ..init.matching import Matcher, MatcherConfig
 
     matcher = Matcher(MatcherConfig(device=device))
     out = []
     for a in range(len(frames)):
         for b in range(a + 1, len(frames)):
             fa, fb = frames[a], frames[b]
-            m = matcher.match(a, fa.rgb, fa.mask, b, fb.rgb, fb.mask, region="scene")
-            out.append((a, b, m if factor == 1 else Matches(small(m.uv_a), small(m.uv_b), m.confidence)))
-    where = "" if factor == 1 else f" (matched at full resolution, scaled to 1/{factor})"
-    return out, f"{sum(len(m[2]) for m in out)} scene matches over {len(out)} pairs{where}"
+            out.append((a, b, matcher.match(a, fa.rgb, fa.mask, b, fb.rgb, fb.mask, region="scene")))
+    return out, f"{sum(len(m[2]) for m in out)} scene matches over {len(out)} pairs"
 
 
 def sweep_range(frames: Sequence[Frame], poses: Sequence[np.ndarray], matches) -> tuple[float, float]:
@@ -193,14 +182,8 @@ def fit_scene(frames: Sequence[Frame], poses: Sequence[np.ndarray], config: Scen
     """
     cfg = config or SceneStageConfig()
     probe = _probe_priors(frames, probe_depths, cfg)
-    matches = _stage_matches(frames, cfg)
-    return _fit_downscaled([downscale_frame(f, cfg.downscale) for f in frames], poses, cfg, matches, log, should_stop,
-                           probe, joint)
-
-
-def _stage_matches(frames: Sequence[Frame], cfg: SceneStageConfig) -> tuple[list, str]:
-    """Full-image matches of the full-resolution `frames`, at the stage's resolution (or none, with the note)."""
-    return full_image_matches(frames, cfg.device, cfg.downscale) if cfg.scene_matches else ([], "L_GeoSce off")
+    return _fit_downscaled([downscale_frame(f, cfg.downscale) for f in frames], poses, cfg, log, should_stop, probe,
+                           joint)
 
 
 def _probe_priors(frames: Sequence[Frame], probe_depths: Sequence[np.ndarray] | None,
@@ -213,12 +196,11 @@ def _probe_priors(frames: Sequence[Frame], probe_depths: Sequence[np.ndarray] | 
 
 
 def _fit_downscaled(frames: Sequence[Frame], poses: Sequence[np.ndarray], cfg: SceneStageConfig,
-                    stage_matches: tuple[list, str], log: Callable[[str], None] | None,
+                    log: Callable[[str], None] | None,
                     should_stop: Callable[[], bool] | None = None,
                     probe: Sequence[np.ndarray] | None = None,
                     joint: JointObject | None = None) -> tuple[object, dict]:
-    """fit_scene on frames already at the stage's resolution (`stage_matches`: from `_stage_matches`, `probe`: from
-    `_probe_priors`, both at that resolution)."""
+    """fit_scene on frames already at the stage's resolution (`probe`: from `_probe_priors`, same resolution)."""
     say = log or (lambda s: None)
     poses = [np.asarray(T, dtype=np.float64) for T in poses]
     if joint is not None:
@@ -227,7 +209,7 @@ def _fit_downscaled(frames: Sequence[Frame], poses: Sequence[np.ndarray], cfg: S
         start = [joint.branch.T_probe_camera(v) for v in joint.view_ids]
         if not all(np.allclose(a, b, atol=1e-6) for a, b in zip(poses, start)):
             raise ValueError("joint training: the poses given are not the object branch's current ones")
-    matches, note = stage_matches
+    matches, note = full_image_matches(frames, cfg.device) if cfg.scene_matches else ([], "L_GeoSce off")
     say(f"scene stage: {len(frames)} views {frames[0].camera.width}x{frames[0].camera.height}, {note}")
     priors = None
     if cfg.depth_priors and len(frames) > 1:
@@ -308,9 +290,8 @@ def run_scene_stage(frames: Sequence[Frame], poses: Sequence[np.ndarray], out_di
     cfg = config or SceneStageConfig()
     t0 = time.perf_counter()
     probe = _probe_priors(frames, probe_depths, cfg)
-    matches = _stage_matches(frames, cfg)
     frames = [downscale_frame(f, cfg.downscale) for f in frames]
-    branch, metrics = _fit_downscaled(frames, poses, cfg, matches, log, probe=probe, joint=joint)
+    branch, metrics = _fit_downscaled(frames, poses, cfg, log, probe=probe, joint=joint)
     if ground_truth is not None and metrics["poses_refined"]:
         metrics["pose_error"] = {"before_scene": _pose_error(frames, poses, ground_truth),
                                  "after_scene": _pose_error(frames, metrics["T_probe_camera"], ground_truth)}

@@ -93,33 +93,3 @@ def test_probe_depths_fill_only_where_the_plane_sweep_has_none():
     assert np.array_equal(merged[1], probe[1]) and "probe depth added" in note
     merged_alone, _ = _merge_probe_depths(None, probe)
     assert np.array_equal(merged_alone[0], probe[0])
-
-
-def test_scene_matches_are_found_at_full_resolution_and_scaled_to_the_stage(monkeypatch):
-    """The matcher sees the keyframes as captured; its pixels come back at the stage's 1/factor (pixel centres
-    map as downscale_frame maps K), so the branch reads them against the downscaled images."""
-    from poseprobe_ros.core.init import matching
-    from poseprobe_ros.core.scene.stage import full_image_matches
-
-    seen = []
-
-    class RecordingMatcher:
-        def __init__(self, config):
-            pass
-
-        def match(self, a, rgb_a, mask_a, b, rgb_b, mask_b, region):
-            seen.append((rgb_a.shape, rgb_b.shape, region))
-            return matching.Matches(np.array([[0.0, 0.0], [7.5, 3.5]]), np.array([[1.5, 1.5], [11.0, 7.0]]),
-                                    np.array([0.9, 0.8]))
-
-    monkeypatch.setattr(matching, "Matcher", RecordingMatcher)
-    frames = [_frame(np.zeros((8, 12), bool)) for _ in range(3)]
-    out, note = full_image_matches(frames, factor=2)
-    assert [(a, b) for a, b, _ in out] == [(0, 1), (0, 2), (1, 2)] and "scaled to 1/2" in note
-    assert all(sa == (8, 12, 3) and sb == (8, 12, 3) and region == "scene" for sa, sb, region in seen)
-    a, b = out[0][2].uv_a, out[0][2].uv_b
-    assert np.allclose(a, [[-0.25, -0.25], [3.5, 1.5]]) and np.allclose(b, [[0.5, 0.5], [5.25, 3.25]])
-    assert np.allclose(out[0][2].confidence, [0.9, 0.8])
-    # the mapping is downscale_frame's: K's principal point moves the same way
-    K_small = downscale_frame(frames[0], 2).camera.K
-    assert np.isclose(K_small[0, 2], (frames[0].camera.K[0, 2] + 0.5) / 2 - 0.5)
