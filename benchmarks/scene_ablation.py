@@ -55,11 +55,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--extra", action="append", default=[], metavar="NAME:SECTION.FIELD=VALUE,...",
                     help="an extra variant (repeatable)")
     ap.add_argument("--out", type=Path, default=Path(__file__).with_name("results_scene_ablation.json"))
+    ap.add_argument("--seed", type=int, default=0,
+                    help="torch's global seed: the grids' initial values and the samples' jitter (run-to-run spread)")
     ap.add_argument("--renders", type=Path, default=Path("/tmp/poseprobe_scene_ablation"))
     args = ap.parse_args(argv)
-    torch.manual_seed(0)
+    torch.manual_seed(args.seed)
     torch.set_num_threads(1)  # comparable step costs on a shared box
-    results = {**run_header(threads=1), "steps": args.steps,
+    results = {**run_header(threads=1), "seed": args.seed, "steps": args.steps,
                "downscale": args.downscale, "poses": "ground truth", "rows": []}
     variants = {name: VARIANTS[name] for name in (args.variants if args.variants is not None else VARIANTS)}
     for spec in args.extra:

@@ -24,7 +24,7 @@ from .geometry.camera import camera_rays, pixel_grid, project, undistort_image, 
 from .init.geometric_refine import GeometricRefiner, PairMatches
 from .init.mask_align import align_first_view
 from .init.matching import Matcher, Matches
-from .init.registration import PosedView, _sampson_px, essential_inliers, lift_pixels, register_view
+from .init.registration import PosedView, sampson_px, essential_inliers, lift_pixels, register_view
 from .init.silhouette import Silhouette, silhouette_outline, worst_tangency_deg
 from .optim.bundle_adjust import bundle_adjust
 from .probe.mesh import extract_mesh
@@ -261,7 +261,7 @@ class PoseProbePipeline:
                     continue
                 # geometrically verified on their own (essential matrix), and roughly consistent with the
                 # probe's poses: repetitive scene textures produce self-consistent but wrong matches
-                ok = _sampson_px(poses[a], Ks[a], poses[b], Ks[b], m.uv_a, m.uv_b) < self.config.bundle_adjust.scene_epipolar_px
+                ok = sampson_px(poses[a], Ks[a], poses[b], Ks[b], m.uv_a, m.uv_b) < self.config.bundle_adjust.scene_epipolar_px
                 ok &= essential_inliers(m.uv_a, Ks[a], m.uv_b, Ks[b])
                 out.append(PairMatches(a, b, m.uv_a[ok], m.uv_b[ok], m.confidence[ok]))
         return out

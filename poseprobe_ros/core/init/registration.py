@@ -169,7 +169,7 @@ def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, 
     return Registration(pnp=res, n_matches=n_matches, n_lifted=len(pts_all), per_view_inliers=per_view)
 
 
-def _sampson_px(T_probe_a, K_a, T_probe_b, K_b, uv_a, uv_b) -> np.ndarray:
+def sampson_px(T_probe_a, K_a, T_probe_b, K_b, uv_a, uv_b) -> np.ndarray:
     """Sampson distance (pixels, approximately) of matches under the two poses."""
     T_b_a = se3.invert(T_probe_b) @ T_probe_a
     R, t = T_b_a[:3, :3], T_b_a[:3, 3]
@@ -196,7 +196,7 @@ def epipolar_support(T_new: np.ndarray, K_new: np.ndarray, posed: list[PosedView
         m = matches.get(v.index)
         if m is None or len(m) == 0:
             continue
-        ok = _sampson_px(v.T_probe_camera, v.K, T_new, K_new, m.uv_a, m.uv_b) < px
+        ok = sampson_px(v.T_probe_camera, v.K, T_new, K_new, m.uv_a, m.uv_b) < px
         d_a, d_b = triangulate_depths(v.T_probe_camera, v.K, m.uv_a, T_new, K_new, m.uv_b, 0.0)
         n += int((ok & np.isfinite(d_a) & np.isfinite(d_b)).sum())
     return n

@@ -39,6 +39,13 @@ class SceneStageConfig:
     evaluation: NovelViewEvalConfig = field(default_factory=NovelViewEvalConfig)
     scene_matches: bool = True
     """Full-image matches for L_GeoSce (core/init/matching.py)."""
+    match_epipolar_px: float = 8.0
+    """Scene matches must agree with the keyframes' poses within this Sampson distance (pixels at the stage's
+    resolution; 0 = no check), as the pose pipeline asks of its own scene matches
+    (`bundle_adjust.scene_epipolar_px`), before the plane sweep's range and the branch take them. Why: the
+    branch's fundamental-matrix RANSAC, fitted to few wide-baseline matches, keeps wrong ones too (synthetic box
+    with ground-truth poses: 14 % of one pair's RANSAC inliers > 8 px off their epipolar lines, and a pair of 4
+    matches, too few to fit, all wrong)."""
     refine_poses: bool = False
     """Refine the keyframe poses jointly with the scene (paper: poses optimised in the first 30 % of training,
     `branch.pose_fraction`); the first keyframe stays fixed (it holds the probe frame's gauge). Off by
@@ -64,6 +71,28 @@ def full_image_matches(frames: Sequence[Frame], device: str = "cpu") -> tuple[li
             fa, fb = frames[a], frames[b]
             out.append((a, b, matcher.match(a, fa.rgb, fa.mask, b, fb.rgb, fb.mask, region="scene")))
     return out, f"{sum(len(m[2]) for m in out)} scene matches over {len(out)} pairs"
+
+
+def pose_consistent_matches(frames: Sequence[Frame], poses: Sequence[np.ndarray], matches,
+                            max_px: float) -> tuple[list, int]:
+    """The matches within `max_px` (Sampson distance, undistorted pixels) of the poses' epipolar lines, and how
+    many were dropped. `max_px` <= 0 keeps all."""
+    from ..geometry.camera import undistort_uv
+    from ..init.matching import Matches
+    from ..init.registration import sampson_px
+
+    if max_px <= 0:
+        return list(matches), 0
+    out, dropped = [], 0
+    for a, b, m in matches:
+        ka, kb = frames[a].camera, frames[b].camera
+        uv_a, uv_b = np.asarray(m.uv_a, np.float64).reshape(-1, 2), np.asarray(m.uv_b, np.float64).reshape(-1, 2)
+        err = sampson_px(np.asarray(poses[a], np.float64), np.asarray(ka.K), np.asarray(poses[b], np.float64),
+                         np.asarray(kb.K), undistort_uv(uv_a, ka), undistort_uv(uv_b, kb)) if len(uv_a) else np.zeros(0)
+        keep = err < max_px
+        dropped += int((~keep).sum())
+        out.append((a, b, Matches(uv_a[keep], uv_b[keep], np.asarray(m.confidence, np.float64).reshape(-1)[keep])))
+    return out, dropped
 
 
 def sweep_range(frames: Sequence[Frame], poses: Sequence[np.ndarray], matches) -> tuple[float, float]:
@@ -210,6 +239,9 @@ def _fit_downscaled(frames: Sequence[Frame], poses: Sequence[np.ndarray], cfg: S
         if not all(np.allclose(a, b, atol=1e-6) for a, b in zip(poses, start)):
             raise ValueError("joint training: the poses given are not the object branch's current ones")
     matches, note = full_image_matches(frames, cfg.device) if cfg.scene_matches else ([], "L_GeoSce off")
+    if matches:
+        matches, dropped = pose_consistent_matches(frames, poses, matches, cfg.match_epipolar_px)
+        note += f", {dropped} of them > {cfg.match_epipolar_px:g} px off the poses' epipolar lines dropped"
     say(f"scene stage: {len(frames)} views {frames[0].camera.width}x{frames[0].camera.height}, {note}")
     priors = None
     if cfg.depth_priors and len(frames) > 1:

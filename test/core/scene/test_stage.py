@@ -93,3 +93,36 @@ def test_probe_depths_fill_only_where_the_plane_sweep_has_none():
     assert np.array_equal(merged[1], probe[1]) and "probe depth added" in note
     merged_alone, _ = _merge_probe_depths(None, probe)
     assert np.array_equal(merged_alone[0], probe[0])
+
+
+def test_scene_matches_off_the_poses_epipolar_lines_are_dropped():
+    """A wrong match a fundamental matrix would absorb (few, wide-baseline matches) is caught by the keyframes'
+    poses before the plane sweep and the branch see it."""
+    import torch
+
+    from poseprobe_ros.core.geometry.camera import project
+    from poseprobe_ros.core.init.matching import Matches
+    from poseprobe_ros.core.scene.stage import pose_consistent_matches
+    from poseprobe_ros.core.types import CameraIntrinsics, Frame, Stamp
+
+    def look_at(centre):
+        z = -centre / np.linalg.norm(centre)
+        x = np.cross([0.0, 0.0, 1.0], z)
+        x /= np.linalg.norm(x)
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = np.stack([x, np.cross(z, x), z], axis=1), centre
+        return T
+
+    K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
+    cam = CameraIntrinsics(K=K, width=320, height=240)
+    frames = [Frame(Stamp(i, 0), np.zeros((240, 320, 3), np.uint8), np.zeros((240, 320), bool), cam) for i in range(2)]
+    poses = [look_at(np.array([2.0, 0.0, 0.5])), look_at(np.array([0.0, 2.0, 0.5]))]
+    pts = torch.as_tensor(np.random.default_rng(0).uniform(-0.3, 0.3, (40, 3)))
+    uv = [project(pts, torch.as_tensor(T), torch.as_tensor(K))[0].numpy() for T in poses]
+    uv_b = uv[1].copy()
+    uv_b[:5] = uv[1][5:10]  # five wrong partners: other points' pixels, far off their epipolar lines
+    matches = [(0, 1, Matches(uv[0], uv_b, np.linspace(0.5, 1.0, 40)))]
+    kept, dropped = pose_consistent_matches(frames, poses, matches, 8.0)
+    assert dropped == 5 and np.array_equal(kept[0][2].uv_a, uv[0][5:])
+    assert np.allclose(kept[0][2].confidence, np.linspace(0.5, 1.0, 40)[5:])
+    assert pose_consistent_matches(frames, poses, matches, 0.0)[1] == 0  # 0 switches the check off
