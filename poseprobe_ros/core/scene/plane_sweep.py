@@ -30,13 +30,24 @@ class PlaneSweepConfig:
     """Plane-sweep settings."""
 
     n_depths: int = 96
-    """Depth hypotheses between z_min and z_max, uniform in inverse depth."""
+    """Depth hypotheses between z_min and z_max, uniform in inverse depth (at least; see max_step_px)."""
+    max_step_px: float = 1.0
+    """More hypotheses than n_depths (up to max_depths) are swept until one inverse-depth step moves a pixel at
+    most this far in the widest-baseline view pair (0 = n_depths exactly). Why: 96 steps over the synthetic
+    box's range moved a pixel 5-10 px, over DTU scan37's 2.8 px, wider than the NCC peak of a 7x7 window
+    (measured at half resolution, 300 steps, held-out PSNR / SSIM: DTU 14.24 / 0.498 with 96, 14.74 / 0.540
+    with 256, 14.76 / 0.544 with this rule (268); the box 17.19 -> 17.45 -> 17.47 (512, the cap))."""
+    max_depths: int = 512
+    """Cap on the hypotheses (the sweep's time and memory grow with them)."""
     window: int = 7
     """Side of the NCC window (pixels, odd)."""
     min_ncc: float = 0.5
     """A pixel's best hypothesis must correlate at least this well..."""
     min_margin: float = 0.05
-    """...and beat the best hypothesis outside +-2 depth steps by this NCC margin (no repeated texture)."""
+    """...and beat the best hypothesis outside +-2 depth steps by this NCC margin (no repeated texture). With
+    steps of <= max_step_px this asks for a sharp peak: fewer pixels pass (DTU scan37 6-9 % against 9-12 % with
+    96 steps) and they are worth more (see max_step_px); a zone of 6 px instead of 2 steps passed as many as
+    before and lost the gain (14.26 dB)."""
     consistency_px: float = 1.5
     """Forward-backward reprojection tolerance (pixels) against another view's depth map."""
     consistency_rel_depth: float = 0.02
@@ -95,6 +106,29 @@ def _sample(img: torch.Tensor, uv: torch.Tensor, h: int, w: int) -> tuple[torch.
     val = F.grid_sample(img[None, None], grid, mode="bilinear", align_corners=True, padding_mode="border")[0, 0, 0]
     inside = (gx >= -1) & (gx <= 1) & (gy >= -1) & (gy <= 1)
     return val, inside
+
+
+def hypothesis_count(Ks: Sequence[np.ndarray], poses: Sequence[np.ndarray], z_range: tuple[float, float],
+                     config: PlaneSweepConfig) -> int:
+    """Hypotheses to sweep: n_depths, or enough that one step moves a pixel <= max_step_px in any view pair.
+
+    Parallax bound: a point at depth z seen from two centres a baseline B apart shifts by at most f B / z pixels,
+    so one inverse-depth step d(1/z) moves it by at most f B d(1/z).
+    """
+    c = config
+    if c.max_step_px <= 0 or len(poses) < 2:
+        return c.n_depths
+    needed = int(np.ceil(parallax_range_px(Ks, poses, z_range) / c.max_step_px))
+    return int(min(max(c.n_depths, needed), max(c.max_depths, c.n_depths)))
+
+
+def parallax_range_px(Ks: Sequence[np.ndarray], poses: Sequence[np.ndarray], z_range: tuple[float, float]) -> float:
+    """Largest pixel shift between z_min and z_max over the view pairs (bound f B (1/z_min - 1/z_max))."""
+    centres = [np.asarray(T, np.float64)[:3, 3] for T in poses]
+    focal = [float(max(np.asarray(K)[0, 0], np.asarray(K)[1, 1])) for K in Ks]
+    reach = max((focal[j] * np.linalg.norm(centres[i] - centres[j])
+                 for i in range(len(poses)) for j in range(len(poses)) if i != j), default=0.0)
+    return reach * (1.0 / z_range[0] - 1.0 / z_range[1])
 
 
 def sweep_view(ref: int, images: Sequence[np.ndarray], Ks: Sequence[np.ndarray], poses: Sequence[np.ndarray],
@@ -224,6 +258,7 @@ def plane_sweep_priors(images: Sequence[np.ndarray], Ks: Sequence[np.ndarray], p
         priors = plane_sweep_priors([im for im, _ in small], [K for _, K in small], poses, z_range,
                                     replace(c, max_side=1 << 30))
         return [_spread(p, im.shape[:2], factor) for p, im in zip(priors, images)]
+    c = replace(c, n_depths=hypothesis_count(Ks, poses, z_range, c))
     sweeps = [sweep_view(i, images, Ks, poses, z_range, c) for i in range(len(images))]
     depths = [d for d, _ in sweeps]
     priors = []

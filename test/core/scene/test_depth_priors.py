@@ -167,3 +167,16 @@ def test_scene_scale_puts_the_cameras_at_the_requested_radius():
     assert scene_scale(poses, camera_radius=2.5) == pytest.approx(0.5)
     with pytest.raises(SceneBoundsError):
         scene_scale([np.eye(4)])
+
+
+def test_hypotheses_are_added_until_a_step_moves_a_pixel_at_most_max_step_px():
+    from poseprobe_ros.core.scene.plane_sweep import hypothesis_count
+
+    poses = [np.eye(4), np.eye(4)]
+    poses[1][:3, 3] = [0.5, 0.0, 0.0]  # baseline 0.5: f B = 75 px per unit of inverse depth
+    z_range = (1.5, 6.0)  # 1/z spans 0.5: 37.5 px of parallax in all
+    assert hypothesis_count([K] * 2, poses, z_range, PlaneSweepConfig(n_depths=16, max_step_px=1.0)) == 38
+    assert hypothesis_count([K] * 2, poses, z_range, PlaneSweepConfig(n_depths=64, max_step_px=1.0)) == 64  # floor
+    assert hypothesis_count([K] * 2, poses, z_range, PlaneSweepConfig(n_depths=16, max_step_px=0.1,
+                                                                      max_depths=200)) == 200  # cap
+    assert hypothesis_count([K] * 2, poses, z_range, PlaneSweepConfig(n_depths=16, max_step_px=0.0)) == 16  # off
