@@ -28,13 +28,11 @@ from pathlib import Path
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from poseprobe_ros.bagio.reader import read_capture_bag  # noqa: E402
-from poseprobe_ros.core.pipeline import estimate_capture  # noqa: E402
 from poseprobe_ros.core.scene.joint import joint_object_from_pipeline  # noqa: E402
 from poseprobe_ros.core.scene.stage import SceneStageConfig, run_scene_stage  # noqa: E402
+from estimated_keyframes import held_out_line, registered_keyframes  # noqa: E402
 from run_header import run_header  # noqa: E402
 
 DEFAULT_BAGS = [str(Path(__file__).resolve().parents[2] / "shared" / "bags" / b)
@@ -54,11 +52,8 @@ def summary(metrics: dict) -> dict:
 
 
 def run_bag(bag_path: str, modes, steps: int, downscale: int, weight: float, warmup: int, log) -> dict:
-    bag = read_capture_bag(bag_path)
-    run = estimate_capture(bag.frames)
-    registered = [(f, e.T_probe_camera) for f, e in zip(bag.frames, run.estimates) if e.registered]
-    frames, poses = [f for f, _ in registered], [np.asarray(T) for _, T in registered]
-    out = {"bag": Path(bag_path).name, "registered": len(registered), "steps": steps, "downscale": downscale,
+    bag, run, frames, poses = registered_keyframes(bag_path)
+    out = {"bag": Path(bag_path).name, "registered": len(frames), "steps": steps, "downscale": downscale,
            "object_weight": weight, "object_warmup_steps": warmup}
     for mode in modes:
         torch.manual_seed(0)
@@ -71,8 +66,7 @@ def run_bag(bag_path: str, modes, steps: int, downscale: int, weight: float, war
         h, e = out[mode]["held_out"], out[mode]["pose_error"]
         poses_note = "" if e is None else (f", poses {e['before_scene']['rot_deg']:.2f} -> {e['after_scene']['rot_deg']:.2f}"
                                            f" deg, {e['before_scene']['trans_x100']:.2f} -> {e['after_scene']['trans_x100']:.2f}")
-        log(f"{out['bag']} {mode}: held-out PSNR {h['without_refinement']['psnr']:.2f} / "
-            f"{h['with_refinement']['psnr']:.2f}, SSIM {h['with_refinement']['ssim']:.3f}{poses_note}")
+        log(held_out_line(out["bag"], mode, h) + poses_note)
     return out
 
 

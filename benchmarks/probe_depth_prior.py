@@ -21,12 +21,10 @@ from pathlib import Path
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from poseprobe_ros.bagio.reader import read_capture_bag  # noqa: E402
-from poseprobe_ros.core.pipeline import estimate_capture  # noqa: E402
 from poseprobe_ros.core.scene.stage import SceneStageConfig, render_probe_depths, run_scene_stage  # noqa: E402
+from estimated_keyframes import held_out_line, registered_keyframes  # noqa: E402
 from run_header import run_header  # noqa: E402
 
 DEFAULT_BAGS = [str(Path(__file__).resolve().parents[2] / "shared" / "bags" / b)
@@ -42,20 +40,15 @@ def summary(metrics: dict) -> dict:
 
 
 def run_bag(bag_path: str, steps: int, log) -> dict:
-    bag = read_capture_bag(bag_path)
-    run = estimate_capture(bag.frames)
-    registered = [(f, e.T_probe_camera) for f, e in zip(bag.frames, run.estimates) if e.registered]
-    frames, poses = [f for f, _ in registered], [np.asarray(T) for _, T in registered]
+    bag, run, frames, poses = registered_keyframes(bag_path)
     probe_depths = render_probe_depths(run.pipeline.render, frames, poses, SceneStageConfig().downscale)
-    out = {"bag": Path(bag_path).name, "registered": len(registered), "steps": steps}
+    out = {"bag": Path(bag_path).name, "registered": len(frames), "steps": steps}
     for name, depths in (("with_probe_depth", probe_depths), ("without", None)):
         with tempfile.TemporaryDirectory() as tmp:
             metrics, _ = run_scene_stage(frames, poses, Path(tmp), SceneStageConfig(max_steps=steps),
                                          ground_truth=bag.ground_truth, log=log, probe_depths=depths)
         out[name] = summary(metrics)
-        h = out[name]["held_out"]
-        log(f"{out['bag']} {name}: held-out PSNR {h['without_refinement']['psnr']:.2f} / "
-            f"{h['with_refinement']['psnr']:.2f}, SSIM {h['with_refinement']['ssim']:.3f}")
+        log(held_out_line(out["bag"], name, out[name]["held_out"]))
     return out
 
 
