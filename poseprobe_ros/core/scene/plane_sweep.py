@@ -12,12 +12,19 @@ window; the best source per hypothesis wins (occlusion robustness), the best hyp
 kept if its NCC is high and distinct, and finally only depths that the other views' depth maps
 confirm (forward-backward reprojection) survive.
 
+Besides the fronto-parallel planes, the sweep can run along the normals of the scene's dominant planes
+(Gallup et al. 2007, "multiple sweeping directions"; `dominant_planes` finds them in the triangulated
+matches): a window on a surface seen at a slant (a table top, a floor) is then warped by the right
+homography into the other views, where fronto-parallel planes shear it and its NCC drops. Each family
+of parallel planes is swept on its own; per pixel the best-scoring family wins, if no other family scores
+nearly as well at another depth.
+
 Convention: images undistorted (pinhole K), poses T_probe_camera [4,4], depths are camera z in the
 poses' units.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Sequence
 
 import numpy as np
@@ -54,6 +61,13 @@ class PlaneSweepConfig:
     """Relative depth tolerance of that check."""
     min_texture_std: float = 0.02
     """Windows flatter than this grey-level standard deviation (0-1 scale) get no depth."""
+    dominant_planes: int = 2
+    """Extra sweep families along up to this many dominant planes (`dominant_planes`) of the 3-D points the
+    fronto-parallel pass confirms (0 = fronto-parallel only). Measured (half resolution, 300 steps, ground-truth
+    poses, held-out PSNR / SSIM, 0 -> 2): synthetic box 17.48 / 0.429 -> 17.75 / 0.440, depths on 1-3 % -> 7-10 %
+    of the pixels (a vertical face and the table found); DTU scan37 14.76 / 0.544 -> 14.86 / 0.548 (one plane
+    found), 6-9 % -> 9-13 %. One plane (before `with_plane_steps`): box 17.78 / 0.435. Two: a cell's table and
+    one upright surface; a plane that is not there costs nothing."""
     max_side: int = 256
     """The sweep runs on images shrunk by an integer factor until their longer side is at most this,
     and the depths are spread back to full size (measured on DTU scan37: 9-13 % of the pixels get a
@@ -67,6 +81,64 @@ class DepthPrior:
     depth: np.ndarray  # [H,W] float32 camera z, poses' units (0 where invalid)
     valid: np.ndarray  # [H,W] bool
     ncc: np.ndarray  # [H,W] float32 best correlation
+    planes: list = field(default_factory=list)  # the SweepPlanes swept besides the fronto-parallel planes
+
+
+@dataclass
+class SweepPlanes:
+    """A family of parallel sweep planes n . X = offset in the poses' frame (X: points, poses' units)."""
+
+    normal: np.ndarray  # [3] unit normal
+    offset_range: tuple[float, float]  # (lo, hi) of n . X to sweep
+    offset: float = 0.0  # n . X of the dominant plane itself
+    step: float | None = None  # spacing of the planes; None: PlaneSweepConfig.n_depths planes over the range
+
+
+def dominant_planes(points: np.ndarray, count: int = 1, inlier_rel: float = 0.01, min_share: float = 0.15,
+                    iterations: int = 400, seed: int = 0) -> list[SweepPlanes]:
+    """Up to `count` dominant planes of 3-D points [N,3] (RANSAC), each as a sweep family over the points' extent.
+
+    A plane counts if at least `min_share` of the points (and 30) lie within `inlier_rel` x their median
+    distance from the points' centroid. Later planes are searched among the points earlier ones left and
+    must be at least 30 deg from them. The family's offsets span every point's n . X (2-98 %, widened by a
+    quarter of the span each side): parallel surfaces (a table and an object's top) share a family.
+    """
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(1)]
+    if len(pts) < 30 or count <= 0:
+        return []
+    scale = float(np.median(np.linalg.norm(pts - np.median(pts, 0), axis=1)))
+    tol = inlier_rel * max(scale, 1e-12)
+    rng = np.random.default_rng(seed)
+    left = pts
+    found: list[SweepPlanes] = []
+    for _ in range(count):
+        if len(left) < 30:
+            break
+        best_n, best_in = None, None
+        for _ in range(iterations):
+            a, b, c = left[rng.choice(len(left), 3, replace=False)]
+            n = np.cross(b - a, c - a)
+            if np.linalg.norm(n) < 1e-12:
+                continue
+            n /= np.linalg.norm(n)
+            if any(abs(float(n @ f.normal)) > np.cos(np.radians(30)) for f in found):
+                continue
+            inl = np.abs((left - a) @ n) < tol
+            if best_in is None or inl.sum() > best_in.sum():
+                best_n, best_in = n, inl
+        if best_in is None or best_in.sum() < max(30, min_share * len(pts)):
+            break
+        # Least-squares normal of the inliers (smallest principal axis).
+        q = left[best_in]
+        n = np.linalg.svd(q - q.mean(0), full_matrices=False)[2][-1]
+        n = n if n @ best_n >= 0 else -n
+        proj = pts @ n
+        lo, hi = np.percentile(proj, 2), np.percentile(proj, 98)
+        pad = 0.25 * max(hi - lo, tol)
+        found.append(SweepPlanes(n, (float(lo - pad), float(hi + pad)), float(np.median(q @ n))))
+        left = left[~best_in]
+    return found
 
 
 def _grey(rgb: np.ndarray) -> torch.Tensor:
@@ -80,12 +152,16 @@ def _box(x: torch.Tensor, k: int) -> torch.Tensor:
     return F.avg_pool2d(x, k, stride=1)[:, 0]
 
 
-def _backproject(K: np.ndarray, z: torch.Tensor, h: int, w: int) -> torch.Tensor:
-    """Camera-frame points [D,H*W,3] of every pixel at each depth z [D]."""
+def _pixel_rays(K: np.ndarray, h: int, w: int) -> torch.Tensor:
+    """Camera-frame rays [H*W,3] (z = 1) of every pixel."""
     v, u = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
     Kinv = torch.from_numpy(np.linalg.inv(K))
-    rays = torch.stack([u.reshape(-1), v.reshape(-1), torch.ones(h * w, dtype=torch.float64)], -1) @ Kinv.T  # [HW,3]
-    return z[:, None, None] * rays[None]  # z-component of rays is 1
+    return torch.stack([u.reshape(-1), v.reshape(-1), torch.ones(h * w, dtype=torch.float64)], -1) @ Kinv.T
+
+
+def _backproject(K: np.ndarray, z: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """Camera-frame points [D,H*W,3] of every pixel at each depth z [D]."""
+    return z[:, None, None] * _pixel_rays(K, h, w)[None]  # z-component of rays is 1
 
 
 def _project(points_cam_ref: torch.Tensor, T_ref: np.ndarray, T_src: np.ndarray, K_src: np.ndarray):
@@ -122,6 +198,39 @@ def hypothesis_count(Ks: Sequence[np.ndarray], poses: Sequence[np.ndarray], z_ra
     return int(min(max(c.n_depths, needed), max(c.max_depths, c.n_depths)))
 
 
+def with_plane_steps(planes: SweepPlanes, points: np.ndarray, Ks: Sequence[np.ndarray],
+                     poses: Sequence[np.ndarray], config: PlaneSweepConfig) -> SweepPlanes:
+    """The family with a step that moves the dominant plane's pixels about `max_step_px` in the widest pair.
+
+    Why not n_depths planes over the range: the range comes from the points, and on a scene that is mostly
+    that one plane it is tiny, the steps shrink to hundredths of a pixel and the distinctness test (a peak
+    sharper than +-2 steps) fails everywhere. Parallax of a plane shift d_offset at camera depth z, seen at
+    cosine c between ray and normal: about f B d_offset / (c z^2); medians over the plane's points and the
+    views, f B of the widest pair. The range is widened to at least 8 steps each side of the plane.
+    """
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    scale = float(np.median(np.linalg.norm(pts - np.median(pts, 0), axis=1))) if len(pts) else 1.0
+    on_plane = pts[np.abs(pts @ planes.normal - planes.offset) < 0.02 * max(scale, 1e-12)]
+    z, cos = [], []
+    for T in poses:
+        T = np.asarray(T, np.float64)
+        rel = on_plane - T[:3, 3]
+        depth = rel @ T[:3, 2]
+        ok = depth > 0
+        z.append(depth[ok])
+        cos.append(np.abs(rel[ok] @ planes.normal) / np.linalg.norm(rel[ok], axis=1))
+    z, cos = np.concatenate(z), np.concatenate(cos)
+    max_step = config.max_step_px if config.max_step_px > 0 else 1.0
+    reach = parallax_range_px(Ks, poses, (1.0, float("inf")))  # max f B over the pairs
+    if len(z) == 0 or reach <= 0:
+        return planes
+    step = max_step * float(np.median(cos)) * float(np.median(z)) ** 2 / reach
+    lo = min(planes.offset_range[0], planes.offset - 8 * step)
+    hi = max(planes.offset_range[1], planes.offset + 8 * step)
+    step = max(step, (hi - lo) / max(config.max_depths - 1, 1))  # cap the hypotheses
+    return replace(planes, offset_range=(lo, hi), step=step)
+
+
 def parallax_range_px(Ks: Sequence[np.ndarray], poses: Sequence[np.ndarray], z_range: tuple[float, float]) -> float:
     """Largest pixel shift between z_min and z_max over the view pairs (bound f B (1/z_min - 1/z_max))."""
     centres = [np.asarray(T, np.float64)[:3, 3] for T in poses]
@@ -131,32 +240,73 @@ def parallax_range_px(Ks: Sequence[np.ndarray], poses: Sequence[np.ndarray], z_r
     return reach * (1.0 / z_range[0] - 1.0 / z_range[1])
 
 
-def sweep_view(ref: int, images: Sequence[np.ndarray], Ks: Sequence[np.ndarray], poses: Sequence[np.ndarray],
-               z_range: tuple[float, float], config: PlaneSweepConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Best depth [H,W] and its NCC [H,W] (-1 where nothing fits) of view `ref` against every other view."""
+class _Family:
+    """Hypotheses of one sweep family in one reference view: a parameter per plane, a depth map per parameter.
+
+    Fronto-parallel planes are parametrised by inverse depth; planes n . X = p of the poses' frame by p,
+    whose camera depth at a pixel with ray r is (p - n . c) / (n_cam . r) (c: camera centre).
+    """
+
+    def __init__(self, planes: SweepPlanes | None, z_range: tuple[float, float], count: int,
+                 T_ref: np.ndarray, rays: torch.Tensor) -> None:
+        self.planes = planes
+        self.rays = rays
+        if planes is None:
+            self.params = torch.linspace(1.0 / z_range[0], 1.0 / z_range[1], count, dtype=torch.float64)
+        else:
+            n = np.asarray(planes.normal, np.float64)
+            lo, hi = planes.offset_range
+            if planes.step:
+                self.params = torch.arange(lo, hi + 0.5 * planes.step, planes.step, dtype=torch.float64)
+            else:
+                self.params = torch.linspace(lo, hi, count, dtype=torch.float64)
+            self.n_dot_c = float(n @ np.asarray(T_ref, np.float64)[:3, 3])
+            cos = rays @ torch.from_numpy(np.asarray(T_ref, np.float64)[:3, :3].T @ n)  # [HW] n_cam . r
+            # Planes within ~6 deg of the ray give no usable homography: no depth there.
+            grazing = cos.abs() < 0.1 * rays.norm(dim=-1)
+            self.cos = torch.where(grazing, torch.full_like(cos, float("nan")), cos)
+        self.z_range = z_range
+
+    def depths(self, params: torch.Tensor) -> torch.Tensor:
+        """Camera depth [d,HW] of every pixel on each plane of `params` [d] (<= 0 or NaN: no depth)."""
+        if self.planes is None:
+            return (1.0 / params)[:, None].expand(-1, len(self.rays))
+        return (params[:, None] - self.n_dot_c) / self.cos[None]
+
+    def depth_at(self, param: torch.Tensor) -> torch.Tensor:
+        """Camera depth [HW] of each pixel on its own plane `param` [HW]."""
+        if self.planes is None:
+            return 1.0 / param
+        return (param - self.n_dot_c) / self.cos
+
+
+def _sweep_family(fam: _Family, g_ref: torch.Tensor, mu_r: torch.Tensor, var_r: torch.Tensor,
+                  images: Sequence[np.ndarray], ref: int, Ks, poses, config: PlaneSweepConfig) -> torch.Tensor:
+    """Best NCC over the source views [D,H,W] of every hypothesis of one family (-1: nothing fits)."""
     c = config
-    g_ref = _grey(images[ref])
     h, w = g_ref.shape
-    inv = torch.linspace(1.0 / z_range[0], 1.0 / z_range[1], c.n_depths, dtype=torch.float64)
-    z = 1.0 / inv  # [D] near -> far
     k = c.window
-    mu_r = _box(g_ref[None], k)[0]
-    var_r = (_box(g_ref[None] ** 2, k)[0] - mu_r ** 2).clamp_min(0.0)
-    textured = var_r.sqrt() >= c.min_texture_std
-    best = torch.full((c.n_depths, h, w), -1.0)
+    rays = fam.rays
+    z_lo, z_hi = fam.z_range
+    n_hyp = len(fam.params)
+    best = torch.full((n_hyp, h, w), -1.0)
     for src in range(len(images)):
         if src == ref:
             continue
         g_src = _grey(images[src])
         hs, ws = g_src.shape
-        for d0 in range(0, c.n_depths, 16):  # chunks of hypotheses bound the memory
-            zz = z[d0: d0 + 16]
-            pts = _backproject(np.asarray(Ks[ref], np.float64), zz, h, w)  # [d,HW,3]
+        for d0 in range(0, n_hyp, 16):  # chunks of hypotheses bound the memory
+            zz = fam.depths(fam.params[d0: d0 + 16])  # [d,HW]
+            # Depths outside the swept range (slanted planes far away) count as no hypothesis.
+            in_range = (zz >= 0.5 * z_lo) & (zz <= 2.0 * z_hi)  # False where NaN (grazing)
+            zz = torch.where(in_range, zz, torch.ones_like(zz))
+            pts = zz[..., None] * rays[None]  # [d,HW,3]
             uv, zs = _project(pts, np.asarray(poses[ref], np.float64), np.asarray(poses[src], np.float64),
                               np.asarray(Ks[src], np.float64))
+            d = len(zz)
             val, inside = _sample(g_src, uv.reshape(-1, 2), hs, ws)
-            warped = val.reshape(len(zz), h, w)
-            ok = (inside.reshape(len(zz), h, w) & (zs.reshape(len(zz), h, w) > 0)).float()
+            warped = val.reshape(d, h, w)
+            ok = (inside.reshape(d, h, w) & (zs.reshape(d, h, w) > 0) & in_range.reshape(d, h, w)).float()
             mu_s = _box(warped, k)
             var_s = (_box(warped ** 2, k) - mu_s ** 2).clamp_min(0.0)
             cov = _box(warped * g_ref[None], k) - mu_s * mu_r[None]
@@ -164,22 +314,88 @@ def sweep_view(ref: int, images: Sequence[np.ndarray], Ks: Sequence[np.ndarray],
             # Flat warped windows (float32 variance ~1e-7) give meaningless ratios; windows leaving the image too.
             usable = (_box(ok, k) > 0.999) & (var_s.sqrt() >= c.min_texture_std)
             ncc = torch.where(usable, ncc, torch.full_like(ncc, -1.0))
-            best[d0: d0 + len(zz)] = torch.maximum(best[d0: d0 + len(zz)], ncc)
+            best[d0: d0 + d] = torch.maximum(best[d0: d0 + d], ncc)
+    return best
+
+
+def _peak(fam: _Family, best: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(score, runner-up outside +-2 steps, sub-step depth) [H,W] of one family's NCC volume [D,H,W]."""
+    n_hyp, h, w = best.shape
     score, arg = best.max(0)  # [H,W]
-    # Distinctness: the best hypothesis away from the winner (+-2 steps) must be clearly worse.
-    idx = torch.arange(c.n_depths)[:, None, None]
+    idx = torch.arange(n_hyp)[:, None, None]
     far_from_best = (idx - arg[None]).abs() > 2
     second = torch.where(far_from_best, best, torch.full_like(best, -1.0)).max(0).values
-    good = textured & (score >= c.min_ncc) & (score - second >= c.min_margin)
-    # Sub-step peak: parabola through the winner and its neighbours, in inverse depth.
-    lo, hi = (arg - 1).clamp(0, c.n_depths - 1), (arg + 1).clamp(0, c.n_depths - 1)
+    # Sub-step peak: parabola through the winner and its neighbours, in the family's parameter.
+    lo, hi = (arg - 1).clamp(0, n_hyp - 1), (arg + 1).clamp(0, n_hyp - 1)
     s_lo, s_hi = best.gather(0, lo[None])[0], best.gather(0, hi[None])[0]
     curv = s_lo - 2 * score + s_hi
     offset = torch.where((curv < -1e-6) & (lo < arg) & (hi > arg), 0.5 * (s_lo - s_hi) / curv, torch.zeros_like(curv))
-    step_inv = (inv[1] - inv[0]).item()
-    inv_best = inv[arg].float() + offset.clamp(-0.5, 0.5) * step_inv
-    depth = torch.where(good, 1.0 / inv_best, torch.zeros_like(score))
-    return depth.numpy(), torch.where(good, score, torch.full_like(score, -1.0)).numpy()
+    step = (fam.params[1] - fam.params[0]).item() if n_hyp > 1 else 0.0
+    param = fam.params[arg.reshape(-1)] + offset.reshape(-1).double().clamp(-0.5, 0.5) * step
+    depth = torch.nan_to_num(fam.depth_at(param), nan=0.0).float().reshape(h, w)
+    return score, second, depth
+
+
+class _ViewSweep:
+    """One reference view's sweep: its texture mask and the (score, runner-up, depth) maps of each family."""
+
+    def __init__(self, ref: int, images: Sequence[np.ndarray], Ks: Sequence[np.ndarray],
+                 poses: Sequence[np.ndarray], z_range: tuple[float, float], config: PlaneSweepConfig) -> None:
+        self.args = (ref, images, Ks, poses, z_range, config)
+        g_ref = _grey(images[ref])
+        k = config.window
+        self.grey = g_ref
+        self.mu = _box(g_ref[None], k)[0]
+        self.var = (_box(g_ref[None] ** 2, k)[0] - self.mu ** 2).clamp_min(0.0)
+        self.textured = self.var.sqrt() >= config.min_texture_std
+        self.rays = _pixel_rays(np.asarray(Ks[ref], np.float64), *g_ref.shape)
+        self.peaks: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
+
+    def add_family(self, planes: SweepPlanes | None) -> None:
+        """Sweep one family (None: fronto-parallel) (its planes: config.n_depths, or the family's own step) and keep its peak maps."""
+        ref, images, Ks, poses, z_range, c = self.args
+        fam = _Family(planes, z_range, c.n_depths, np.asarray(poses[ref], np.float64), self.rays)
+        self.peaks.append(_peak(fam, _sweep_family(fam, self.grey, self.mu, self.var, images, ref, Ks, poses, c)))
+
+    def best(self) -> tuple[np.ndarray, np.ndarray]:
+        """Depth [H,W] and NCC [H,W] (0 / -1 where no family gives a distinct, unrivalled peak)."""
+        c = self.args[-1]
+        scores = torch.stack([p[0] for p in self.peaks])  # [F,H,W]
+        seconds = torch.stack([p[1] for p in self.peaks])
+        depths = torch.stack([p[2] for p in self.peaks])
+        win = scores.argmax(0, keepdim=True)  # [1,H,W]
+        score, second, depth = (t.gather(0, win)[0] for t in (scores, seconds, depths))
+        # Another family as good at another depth: the window's match is ambiguous (e.g. repeated texture).
+        other_depth = (depths - depth[None]).abs() > c.consistency_rel_depth * depth[None]
+        rival = ((scores >= score[None] - c.min_margin) & other_depth).any(0)
+        good = self.textured & (score >= c.min_ncc) & (score - second >= c.min_margin) & ~rival & (depth > 0)
+        depth = torch.where(good, depth, torch.zeros_like(score))
+        return depth.numpy(), torch.where(good, score, torch.full_like(score, -1.0)).numpy()
+
+
+def sweep_view(ref: int, images: Sequence[np.ndarray], Ks: Sequence[np.ndarray], poses: Sequence[np.ndarray],
+               z_range: tuple[float, float], config: PlaneSweepConfig,
+               planes: Sequence[SweepPlanes] = ()) -> tuple[np.ndarray, np.ndarray]:
+    """Best depth [H,W] and its NCC [H,W] (-1 where nothing fits) of view `ref` against every other view.
+
+    `planes`: sweep families besides the fronto-parallel one, each with config.n_depths planes.
+    """
+    view = _ViewSweep(ref, images, Ks, poses, z_range, config)
+    for p in [None, *planes]:
+        view.add_family(p)
+    return view.best()
+
+
+def _world_points(depths: Sequence[np.ndarray], Ks: Sequence[np.ndarray], poses: Sequence[np.ndarray]) -> np.ndarray:
+    """Points [N,3] in the poses' frame of every pixel with a depth (> 0)."""
+    out = [np.zeros((0, 3))]
+    for d, K, T in zip(depths, Ks, poses):
+        v, u = np.nonzero(d > 0)
+        cam = np.stack([u, v, np.ones_like(u)], -1).astype(np.float64) @ np.linalg.inv(np.asarray(K, np.float64)).T
+        cam *= d[v, u, None]
+        T = np.asarray(T, np.float64)
+        out.append(cam @ T[:3, :3].T + T[:3, 3])
+    return np.concatenate(out)
 
 
 def _consistent(ref: int, depths: Sequence[np.ndarray], Ks, poses, config: PlaneSweepConfig) -> np.ndarray:
@@ -237,15 +453,17 @@ def _spread(prior: DepthPrior, shape: tuple[int, int], factor: int) -> DepthPrio
         out[: big.shape[0], : big.shape[1]] = big[: shape[0], : shape[1]]
         return out
 
-    return DepthPrior(up(prior.depth, 0.0), up(prior.valid, False), up(prior.ncc, -1.0))
+    return DepthPrior(up(prior.depth, 0.0), up(prior.valid, False), up(prior.ncc, -1.0), prior.planes)
 
 
 def plane_sweep_priors(images: Sequence[np.ndarray], Ks: Sequence[np.ndarray], poses: Sequence[np.ndarray],
-                       z_range: tuple[float, float], config: PlaneSweepConfig | None = None) -> list[DepthPrior]:
+                       z_range: tuple[float, float], config: PlaneSweepConfig | None = None,
+                       planes: Sequence[SweepPlanes] = ()) -> list[DepthPrior]:
     """DepthPrior of every view (undistorted images [H,W,3] uint8, pinhole Ks, T_probe_camera poses).
 
     Args:
         z_range: (z_min, z_max) camera depths to sweep, poses' units (e.g. from triangulated matches).
+        planes: sweep families besides the fronto-parallel planes (e.g. `dominant_planes` of those matches).
     """
     c = config or PlaneSweepConfig()
     if len(images) < 2:
@@ -256,13 +474,27 @@ def plane_sweep_priors(images: Sequence[np.ndarray], Ks: Sequence[np.ndarray], p
     if factor > 1:
         small = [_shrink(im, np.asarray(K, np.float64), factor) for im, K in zip(images, Ks)]
         priors = plane_sweep_priors([im for im, _ in small], [K for _, K in small], poses, z_range,
-                                    replace(c, max_side=1 << 30))
+                                    replace(c, max_side=1 << 30), planes)
         return [_spread(p, im.shape[:2], factor) for p, im in zip(priors, images)]
     c = replace(c, n_depths=hypothesis_count(Ks, poses, z_range, c))
-    sweeps = [sweep_view(i, images, Ks, poses, z_range, c) for i in range(len(images))]
+    views = [_ViewSweep(i, images, Ks, poses, z_range, c) for i in range(len(images))]
+    for view in views:
+        view.add_family(None)
+    if c.dominant_planes > 0 and not planes:
+        # The fronto-parallel sweep's confirmed depths show the scene's dominant planes; sweep along them too.
+        first = [view.best()[0] for view in views]
+        confirmed = [np.where(_consistent(i, first, Ks, poses, c).numpy(), d, 0.0) for i, d in enumerate(first)]
+        points = _world_points(confirmed, Ks, poses)
+        planes = [with_plane_steps(p, points, Ks, poses, c)
+                  for p in dominant_planes(points, c.dominant_planes, inlier_rel=0.02)]
+    for p in planes:
+        for view in views:
+            view.add_family(p)
+    sweeps = [view.best() for view in views]
     depths = [d for d, _ in sweeps]
     priors = []
     for i, (d, ncc) in enumerate(sweeps):
         valid = _consistent(i, depths, Ks, poses, c).numpy()
-        priors.append(DepthPrior(np.where(valid, d, 0.0).astype(np.float32), valid, ncc.astype(np.float32)))
+        priors.append(DepthPrior(np.where(valid, d, 0.0).astype(np.float32), valid, ncc.astype(np.float32),
+                                 list(planes)))
     return priors

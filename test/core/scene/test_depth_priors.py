@@ -180,3 +180,46 @@ def test_hypotheses_are_added_until_a_step_moves_a_pixel_at_most_max_step_px():
     assert hypothesis_count([K] * 2, poses, z_range, PlaneSweepConfig(n_depths=16, max_step_px=0.1,
                                                                       max_depths=200)) == 200  # cap
     assert hypothesis_count([K] * 2, poses, z_range, PlaneSweepConfig(n_depths=16, max_step_px=0.0)) == 16  # off
+
+
+@pytest.fixture(scope="module")
+def ground_views():
+    """A textured ground plane z = 0 seen at 25 deg elevation from three azimuths 30 deg apart."""
+    import cv2
+
+    rng = np.random.default_rng(1)
+    texture = cv2.GaussianBlur((rng.random((400, 400)) * 255).astype(np.float32), (0, 0), 1.5)
+    texture = cv2.normalize(texture, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    el = np.radians(25.0)
+    poses = [look_at(2.0 * np.array([np.cos(el) * np.cos(a), np.cos(el) * np.sin(a), np.sin(el)]),
+                     up=np.array([0.0, 0.0, 1.0])) for a in np.radians([-30, 0, 30])]
+    views = [render_textured_plane(T, texture) for T in poses]
+    return [im for im, _ in views], [z for _, z in views], poses
+
+
+def test_dominant_planes_finds_the_plane_among_outliers():
+    from poseprobe_ros.core.scene.plane_sweep import dominant_planes
+
+    rng = np.random.default_rng(0)
+    n = np.array([0.3, -0.2, 0.93]) / np.linalg.norm([0.3, -0.2, 0.93])
+    on_plane = rng.normal(size=(300, 3))
+    on_plane -= (on_plane @ n - 0.5)[:, None] * n  # n . X = 0.5
+    on_plane += rng.normal(scale=1e-3, size=on_plane.shape)
+    clutter = rng.uniform(-2, 2, size=(200, 3))
+    (plane,) = dominant_planes(np.concatenate([on_plane, clutter]), count=1, inlier_rel=0.02)
+    assert abs(plane.normal @ n) > 0.999
+    lo, hi = plane.offset_range
+    assert lo < 0.5 * np.sign(plane.normal @ n) < hi
+    assert dominant_planes(clutter, count=1) == []  # no plane holds 15 % of uniform clutter
+
+
+def test_sweeping_along_the_dominant_plane_recovers_a_slanted_ground(ground_views):
+    images, true_z, poses = ground_views
+    fronto = plane_sweep_priors(images, [K] * 3, poses, (1.0, 8.0), PlaneSweepConfig(dominant_planes=0))
+    both = plane_sweep_priors(images, [K] * 3, poses, (1.0, 8.0), PlaneSweepConfig(dominant_planes=1))
+    (plane,) = both[0].planes
+    assert abs(plane.normal[2]) > 0.99  # the ground's normal, found from the fronto-parallel pass's depths
+    for a, b, z in zip(fronto, both, true_z):
+        assert b.valid.mean() > a.valid.mean() + 0.1, (a.valid.mean(), b.valid.mean())
+        rel = np.abs(b.depth[b.valid] - z[b.valid]) / z[b.valid]
+        assert np.median(rel) < 0.01 and np.mean(rel < 0.03) > 0.95, (np.median(rel), np.mean(rel < 0.03))
