@@ -94,7 +94,7 @@ class SweepPlanes:
     step: float | None = None  # spacing of the planes; None: PlaneSweepConfig.n_depths planes over the range
 
 
-def dominant_planes(points: np.ndarray, count: int = 1, inlier_rel: float = 0.01, min_share: float = 0.15,
+def dominant_planes(points: np.ndarray, count: int = 1, inlier_rel: float = 0.01, min_share: float = 0.10,
                     iterations: int = 400, seed: int = 0) -> list[SweepPlanes]:
     """Up to `count` dominant planes of 3-D points [N,3] (RANSAC), each as a sweep family over the points' extent.
 

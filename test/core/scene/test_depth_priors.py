@@ -210,7 +210,7 @@ def test_dominant_planes_finds_the_plane_among_outliers():
     assert abs(plane.normal @ n) > 0.999
     lo, hi = plane.offset_range
     assert lo < 0.5 * np.sign(plane.normal @ n) < hi
-    assert dominant_planes(clutter, count=1) == []  # no plane holds 15 % of uniform clutter
+    assert dominant_planes(clutter, count=1) == []  # no plane holds 10 % of uniform clutter
 
 
 def test_sweeping_along_the_dominant_plane_recovers_a_slanted_ground(ground_views):
