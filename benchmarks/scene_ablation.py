@@ -59,7 +59,6 @@ def main(argv: list[str] | None = None) -> int:
                     help="torch's global seed: the grids' initial values and the samples' jitter (run-to-run spread)")
     ap.add_argument("--renders", type=Path, default=Path("/tmp/poseprobe_scene_ablation"))
     args = ap.parse_args(argv)
-    torch.manual_seed(args.seed)
     torch.set_num_threads(1)  # comparable step costs on a shared box
     results = {**run_header(threads=1), "seed": args.seed, "steps": args.steps,
                "downscale": args.downscale, "poses": "ground truth", "rows": []}
@@ -69,6 +68,9 @@ def main(argv: list[str] | None = None) -> int:
         variants[name] = [i for i in items.split(",") if i]
     for bag in args.bags:
         for name, overrides in variants.items():
+            # Every variant starts from the same RNG state, so that a row does not depend on which variants
+            # ran before it in the same process (the table is run split over processes).
+            torch.manual_seed(args.seed)
             cfg, sweep = SceneBranchConfig(n_rays=512), PlaneSweepConfig()
             for item in overrides:
                 if item.startswith("plane_sweep."):

@@ -352,7 +352,10 @@ class _ViewSweep:
         self.peaks: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
 
     def add_family(self, planes: SweepPlanes | None) -> None:
-        """Sweep one family (None: fronto-parallel) (its planes: config.n_depths, or the family's own step) and keep its peak maps."""
+        """Sweep one family (None: the fronto-parallel planes) and keep its peak maps.
+
+        A family sweeps config.n_depths planes, or its own `step` when it has one (`with_plane_steps`).
+        """
         ref, images, Ks, poses, z_range, c = self.args
         fam = _Family(planes, z_range, c.n_depths, np.asarray(poses[ref], np.float64), self.rays)
         self.peaks.append(_peak(fam, _sweep_family(fam, self.grey, self.mu, self.var, images, ref, Ks, poses, c)))
@@ -371,19 +374,6 @@ class _ViewSweep:
         good = self.textured & (score >= c.min_ncc) & (score - second >= c.min_margin) & ~rival & (depth > 0)
         depth = torch.where(good, depth, torch.zeros_like(score))
         return depth.numpy(), torch.where(good, score, torch.full_like(score, -1.0)).numpy()
-
-
-def sweep_view(ref: int, images: Sequence[np.ndarray], Ks: Sequence[np.ndarray], poses: Sequence[np.ndarray],
-               z_range: tuple[float, float], config: PlaneSweepConfig,
-               planes: Sequence[SweepPlanes] = ()) -> tuple[np.ndarray, np.ndarray]:
-    """Best depth [H,W] and its NCC [H,W] (-1 where nothing fits) of view `ref` against every other view.
-
-    `planes`: sweep families besides the fronto-parallel one, each with config.n_depths planes.
-    """
-    view = _ViewSweep(ref, images, Ks, poses, z_range, config)
-    for p in [None, *planes]:
-        view.add_family(p)
-    return view.best()
 
 
 def _world_points(depths: Sequence[np.ndarray], Ks: Sequence[np.ndarray], poses: Sequence[np.ndarray]) -> np.ndarray:
@@ -463,7 +453,8 @@ def plane_sweep_priors(images: Sequence[np.ndarray], Ks: Sequence[np.ndarray], p
 
     Args:
         z_range: (z_min, z_max) camera depths to sweep, poses' units (e.g. from triangulated matches).
-        planes: sweep families besides the fronto-parallel planes (e.g. `dominant_planes` of those matches).
+        planes: sweep families besides the fronto-parallel planes; none given: up to config.dominant_planes,
+            found in the 3-D points of the fronto-parallel pass's confirmed depths.
     """
     c = config or PlaneSweepConfig()
     if len(images) < 2:
