@@ -91,6 +91,8 @@ PARAMETERS: dict[str, _Param] = {
     "pair_buffer_mb": _Param("pairing", "buffer_mb", "MiB of raw images held waiting"),
     "pair_timeout_s": _Param("pairing", "pair_timeout_s", "an unpaired image or mask is dropped after this"),
     "camera_info_wait_s": _Param("pairing", "camera_info_wait_s", "wait for a same-stamp camera_info (per-frame infos)"),
+    "camera_info_timeout_s": _Param("pairing", "camera_info_timeout_s",
+                                    "an image + mask pair with no camera_info at all is dropped after this"),
     "diagnostics_period_s": _Param("node", "diagnostics_period_s", "period of /diagnostics", read_only=True),
 }
 _NODE_DEFAULTS = {"output_dir": "poseprobe_results", "diagnostics_period_s": 1.0}

@@ -71,6 +71,10 @@ class PairingConfig:
     """An image without its mask (or the reverse) is dropped after this long."""
     camera_info_wait_s: float = 0.5
     """How long a paired image waits for a camera_info with its own stamp once per-frame infos were seen."""
+    camera_info_timeout_s: float = 10.0
+    """A complete image + mask pair with no camera_info at all yet is held this long (not `pair_timeout_s`)
+    before it is dropped. Why: a latched camera_info reaches a transient-local subscription only after DDS
+    discovery, which took over 2 s on a loaded 2-core box (CI), and the first keyframes were lost."""
     camera_info_cache: int = 64
     """camera_infos remembered by stamp."""
 
@@ -128,7 +132,7 @@ class StampPairer:
     Camera info: an info with the image's own stamp is used when present. Without one,
     the latest info is used at once unless infos have been arriving per frame (then the
     pair waits up to `camera_info_wait_s` for its own). With no info at all the pair
-    waits (reported as missing after `camera_info_wait_s`) until one arrives or it times out.
+    waits (reported as missing after `camera_info_wait_s`) until one arrives or `camera_info_timeout_s` passes.
     """
 
     def __init__(
@@ -352,8 +356,10 @@ class StampPairer:
 
     def _expire(self, now_ns: int) -> PairingResult:
         out = PairingResult()
-        limit = self.config.pair_timeout_s * NS_PER_S
         for stamp, part in list(self._partials.items()):
-            if now_ns - part.first_ns > limit:
-                out.problems.append(self._drop(stamp, part, f"waited {self.config.pair_timeout_s:g} s"))
+            # A pair that only lacks a camera_info waits longer than one that lacks its image or mask.
+            waits_for_info = part.image is not None and part.mask is not None
+            timeout_s = self.config.camera_info_timeout_s if waits_for_info else self.config.pair_timeout_s
+            if now_ns - part.first_ns > timeout_s * NS_PER_S:
+                out.problems.append(self._drop(stamp, part, f"waited {timeout_s:g} s"))
         return out

@@ -75,14 +75,27 @@ def test_per_frame_infos_wait_then_fall_back():
 
 
 def test_missing_camera_info_reported_once_then_dropped_at_timeout():
-    p = StampPairer(PairingConfig(camera_info_wait_s=0.5, pair_timeout_s=2.0))
+    p = StampPairer(PairingConfig(camera_info_wait_s=0.5, pair_timeout_s=2.0, camera_info_timeout_s=10.0))
     img, mask, _ = msgs(Stamp(1, 0))
     p.add_image(img, 0)
     p.add_mask(mask, 0)
     assert kinds(p.poll(S)) == [ProblemKind.MISSING_CAMERA_INFO]
     assert kinds(p.poll(S + 1)) == []
-    out = p.poll(3 * S)
+    # Past pair_timeout_s a complete pair is still held: a latched info may still be in DDS discovery.
+    assert kinds(p.poll(3 * S)) == [] and p.held_count == 1
+    out = p.poll(11 * S)
     assert kinds(out) == [ProblemKind.MISSING_CAMERA_INFO] and p.held_count == 0 and p.dropped_unpaired == 1
+    assert "waited 10 s" in out.problems[0].message
+
+
+def test_late_latched_info_still_pairs_the_held_frame():
+    p = StampPairer(PairingConfig(camera_info_wait_s=0.5, pair_timeout_s=2.0, camera_info_timeout_s=10.0))
+    img, mask, info = msgs(Stamp(1, 0))
+    p.add_image(img, 0)
+    p.add_mask(mask, 0)
+    p.poll(3 * S)
+    out = p.add_camera_info(info, 4 * S)
+    assert len(out.ready) == 1 and out.ready[0].stamp == Stamp(1, 0) and p.dropped_unpaired == 0
 
 
 def test_bad_inputs_each_reported_with_topic_stamp_expectation():
