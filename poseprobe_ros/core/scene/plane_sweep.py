@@ -13,8 +13,8 @@ kept if its NCC is high and distinct, and finally only depths that the other vie
 confirm (forward-backward reprojection) survive.
 
 Besides the fronto-parallel planes, the sweep can run along the normals of the scene's dominant planes
-(Gallup et al. 2007, "multiple sweeping directions"; `dominant_planes` finds them in the triangulated
-matches): a window on a surface seen at a slant (a table top, a floor) is then warped by the right
+(Gallup et al. 2007, "multiple sweeping directions"; `dominant_planes` finds them among the depths the
+fronto-parallel pass confirms): a window on a surface seen at a slant (a table top, a floor) is then warped by the right
 homography into the other views, where fronto-parallel planes shear it and its NCC drops. Each family
 of parallel planes is swept on its own; per pixel the best-scoring family wins, if no other family scores
 nearly as well at another depth.
@@ -81,7 +81,7 @@ class DepthPrior:
     depth: np.ndarray  # [H,W] float32 camera z, poses' units (0 where invalid)
     valid: np.ndarray  # [H,W] bool
     ncc: np.ndarray  # [H,W] float32 best correlation
-    planes: list = field(default_factory=list)  # the SweepPlanes swept besides the fronto-parallel planes
+    planes: list[SweepPlanes] = field(default_factory=list)  # swept besides the fronto-parallel planes
 
 
 @dataclass
@@ -92,6 +92,11 @@ class SweepPlanes:
     offset_range: tuple[float, float]  # (lo, hi) of n . X to sweep
     offset: float = 0.0  # n . X of the dominant plane itself
     step: float | None = None  # spacing of the planes; None: PlaneSweepConfig.n_depths planes over the range
+
+
+def _spread_of(points: np.ndarray) -> float:
+    """Median distance of points [N,3] from their median: the scale of the inlier tolerances (1.0 if none)."""
+    return float(np.median(np.linalg.norm(points - np.median(points, 0), axis=1))) if len(points) else 1.0
 
 
 def dominant_planes(points: np.ndarray, count: int = 1, inlier_rel: float = 0.01, min_share: float = 0.10,
@@ -107,8 +112,7 @@ def dominant_planes(points: np.ndarray, count: int = 1, inlier_rel: float = 0.01
     pts = pts[np.isfinite(pts).all(1)]
     if len(pts) < 30 or count <= 0:
         return []
-    scale = float(np.median(np.linalg.norm(pts - np.median(pts, 0), axis=1)))
-    tol = inlier_rel * max(scale, 1e-12)
+    tol = inlier_rel * max(_spread_of(pts), 1e-12)
     rng = np.random.default_rng(seed)
     left = pts
     found: list[SweepPlanes] = []
@@ -209,8 +213,7 @@ def with_plane_steps(planes: SweepPlanes, points: np.ndarray, Ks: Sequence[np.nd
     views, f B of the widest pair. The range is widened to at least 8 steps each side of the plane.
     """
     pts = np.asarray(points, np.float64).reshape(-1, 3)
-    scale = float(np.median(np.linalg.norm(pts - np.median(pts, 0), axis=1))) if len(pts) else 1.0
-    on_plane = pts[np.abs(pts @ planes.normal - planes.offset) < 0.02 * max(scale, 1e-12)]
+    on_plane = pts[np.abs(pts @ planes.normal - planes.offset) < 0.02 * max(_spread_of(pts), 1e-12)]
     z, cos = [], []
     for T in poses:
         T = np.asarray(T, np.float64)
@@ -281,7 +284,7 @@ class _Family:
 
 
 def _sweep_family(fam: _Family, g_ref: torch.Tensor, mu_r: torch.Tensor, var_r: torch.Tensor,
-                  images: Sequence[np.ndarray], ref: int, Ks, poses, config: PlaneSweepConfig) -> torch.Tensor:
+                  greys: Sequence[torch.Tensor], ref: int, Ks, poses, config: PlaneSweepConfig) -> torch.Tensor:
     """Best NCC over the source views [D,H,W] of every hypothesis of one family (-1: nothing fits)."""
     c = config
     h, w = g_ref.shape
@@ -290,10 +293,9 @@ def _sweep_family(fam: _Family, g_ref: torch.Tensor, mu_r: torch.Tensor, var_r: 
     z_lo, z_hi = fam.z_range
     n_hyp = len(fam.params)
     best = torch.full((n_hyp, h, w), -1.0)
-    for src in range(len(images)):
+    for src, g_src in enumerate(greys):
         if src == ref:
             continue
-        g_src = _grey(images[src])
         hs, ws = g_src.shape
         for d0 in range(0, n_hyp, 16):  # chunks of hypotheses bound the memory
             zz = fam.depths(fam.params[d0: d0 + 16])  # [d,HW]
@@ -339,10 +341,10 @@ def _peak(fam: _Family, best: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor,
 class _ViewSweep:
     """One reference view's sweep: its texture mask and the (score, runner-up, depth) maps of each family."""
 
-    def __init__(self, ref: int, images: Sequence[np.ndarray], Ks: Sequence[np.ndarray],
+    def __init__(self, ref: int, greys: Sequence[torch.Tensor], Ks: Sequence[np.ndarray],
                  poses: Sequence[np.ndarray], z_range: tuple[float, float], config: PlaneSweepConfig) -> None:
-        self.args = (ref, images, Ks, poses, z_range, config)
-        g_ref = _grey(images[ref])
+        self.args = (ref, greys, Ks, poses, z_range, config)
+        g_ref = greys[ref]
         k = config.window
         self.grey = g_ref
         self.mu = _box(g_ref[None], k)[0]
@@ -356,9 +358,9 @@ class _ViewSweep:
 
         A family sweeps config.n_depths planes, or its own `step` when it has one (`with_plane_steps`).
         """
-        ref, images, Ks, poses, z_range, c = self.args
+        ref, greys, Ks, poses, z_range, c = self.args
         fam = _Family(planes, z_range, c.n_depths, np.asarray(poses[ref], np.float64), self.rays)
-        self.peaks.append(_peak(fam, _sweep_family(fam, self.grey, self.mu, self.var, images, ref, Ks, poses, c)))
+        self.peaks.append(_peak(fam, _sweep_family(fam, self.grey, self.mu, self.var, greys, ref, Ks, poses, c)))
 
     def best(self) -> tuple[np.ndarray, np.ndarray]:
         """Depth [H,W] and NCC [H,W] (0 / -1 where no family gives a distinct, unrivalled peak)."""
@@ -380,9 +382,8 @@ def _world_points(depths: Sequence[np.ndarray], Ks: Sequence[np.ndarray], poses:
     """Points [N,3] in the poses' frame of every pixel with a depth (> 0)."""
     out = [np.zeros((0, 3))]
     for d, K, T in zip(depths, Ks, poses):
-        v, u = np.nonzero(d > 0)
-        cam = np.stack([u, v, np.ones_like(u)], -1).astype(np.float64) @ np.linalg.inv(np.asarray(K, np.float64)).T
-        cam *= d[v, u, None]
+        z = np.asarray(d, np.float64).reshape(-1)
+        cam = _pixel_rays(np.asarray(K, np.float64), *d.shape).numpy()[z > 0] * z[z > 0, None]
         T = np.asarray(T, np.float64)
         out.append(cam @ T[:3, :3].T + T[:3, 3])
     return np.concatenate(out)
@@ -447,14 +448,11 @@ def _spread(prior: DepthPrior, shape: tuple[int, int], factor: int) -> DepthPrio
 
 
 def plane_sweep_priors(images: Sequence[np.ndarray], Ks: Sequence[np.ndarray], poses: Sequence[np.ndarray],
-                       z_range: tuple[float, float], config: PlaneSweepConfig | None = None,
-                       planes: Sequence[SweepPlanes] = ()) -> list[DepthPrior]:
+                       z_range: tuple[float, float], config: PlaneSweepConfig | None = None) -> list[DepthPrior]:
     """DepthPrior of every view (undistorted images [H,W,3] uint8, pinhole Ks, T_probe_camera poses).
 
     Args:
         z_range: (z_min, z_max) camera depths to sweep, poses' units (e.g. from triangulated matches).
-        planes: sweep families besides the fronto-parallel planes; none given: up to config.dominant_planes,
-            found in the 3-D points of the fronto-parallel pass's confirmed depths.
     """
     c = config or PlaneSweepConfig()
     if len(images) < 2:
@@ -465,13 +463,15 @@ def plane_sweep_priors(images: Sequence[np.ndarray], Ks: Sequence[np.ndarray], p
     if factor > 1:
         small = [_shrink(im, np.asarray(K, np.float64), factor) for im, K in zip(images, Ks)]
         priors = plane_sweep_priors([im for im, _ in small], [K for _, K in small], poses, z_range,
-                                    replace(c, max_side=1 << 30), planes)
+                                    replace(c, max_side=1 << 30))
         return [_spread(p, im.shape[:2], factor) for p, im in zip(priors, images)]
     c = replace(c, n_depths=hypothesis_count(Ks, poses, z_range, c))
-    views = [_ViewSweep(i, images, Ks, poses, z_range, c) for i in range(len(images))]
+    greys = [_grey(im) for im in images]
+    views = [_ViewSweep(i, greys, Ks, poses, z_range, c) for i in range(len(images))]
     for view in views:
         view.add_family(None)
-    if c.dominant_planes > 0 and not planes:
+    planes: list[SweepPlanes] = []
+    if c.dominant_planes > 0:
         # The fronto-parallel sweep's confirmed depths show the scene's dominant planes; sweep along them too.
         first = [view.best()[0] for view in views]
         confirmed = [np.where(_consistent(i, first, Ks, poses, c).numpy(), d, 0.0) for i, d in enumerate(first)]

@@ -95,30 +95,22 @@ def pose_consistent_matches(frames: Sequence[Frame], poses: Sequence[np.ndarray]
     return out, dropped
 
 
-def triangulated_points(frames: Sequence[Frame], poses: Sequence[np.ndarray], matches) -> tuple[np.ndarray, np.ndarray]:
-    """The matches' midpoint triangulations [N,3] (probe frame) and their camera depths in both views [M]."""
+def sweep_range(frames: Sequence[Frame], poses: Sequence[np.ndarray], matches) -> tuple[float, float]:
+    """Camera-depth range to sweep: the triangulated matches' 2-98 % depths, widened; else 0.3-3x the camera distance."""
     from ..geometry.camera import undistort_uv
     from ..optim.bundle_adjust import triangulate_midpoints
 
-    points, z = [np.zeros((0, 3))], [np.zeros(0)]
+    z = []
     for a, b, m in matches:
         if len(m.uv_a) == 0:
             continue
         ka, kb = frames[a].camera, frames[b].camera
         X, _ = triangulate_midpoints(poses[a], np.asarray(ka.K), undistort_uv(np.asarray(m.uv_a, float), ka),
                                      poses[b], np.asarray(kb.K), undistort_uv(np.asarray(m.uv_b, float), kb))
-        in_front = np.ones(len(X), bool)
         for i in (a, b):
             Xc = (np.linalg.inv(poses[i]) @ np.c_[X, np.ones(len(X))].T)[2]
             z.append(Xc[Xc > 0])
-            in_front &= Xc > 0
-        points.append(X[in_front])
-    return np.concatenate(points), np.concatenate(z)
-
-
-def sweep_range(frames: Sequence[Frame], poses: Sequence[np.ndarray], matches) -> tuple[float, float]:
-    """Camera-depth range to sweep: the triangulated matches' 2-98 % depths, widened; else 0.3-3x the camera distance."""
-    _, z = triangulated_points(frames, poses, matches)
+    z = np.concatenate(z) if z else np.zeros(0)
     if len(z) >= 16:
         return float(np.percentile(z, 2) * 0.8), float(np.percentile(z, 98) * 1.25)
     dist = float(np.mean([np.linalg.norm(np.asarray(T)[:3, 3]) for T in poses]))
