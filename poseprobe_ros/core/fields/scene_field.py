@@ -93,7 +93,11 @@ class SceneGridFieldConfig:
     """DVGO-style hybrid field (Preliminaries, eq:queries_color): density and feature voxel grids + shallow colour MLP."""
 
     resolution: int = 128
-    """Voxels per side of both (finest) grids, spanning the contracted ball [-2, 2]^3."""
+    """Voxels per side of the finest feature grid (and of the density grid unless `density_resolution` is set),
+    spanning the contracted ball [-2, 2]^3."""
+    density_resolution: int | None = None
+    """Voxels per side of the finest density grid; None: `resolution`. A coarser density than colour grid keeps
+    the geometry as smooth as before while the colour gets finer."""
     coarse_levels: int = 1
     """Coarser grid pairs (resolution / 2, / 4, ...) whose values add to the finest level's: a
     pyramid, so that low frequencies are learned by voxels that many rays share (measured, DTU 3 views,
@@ -131,7 +135,8 @@ class SceneGridField(nn.Module):
         c = self.config
         # Levels coarsest first; the last one is the finest (`density_grid`, `feature_grid`).
         sizes = [max(c.resolution // 2 ** k, 2) for k in range(c.coarse_levels, -1, -1)]
-        self.density_grids = nn.ParameterList([nn.Parameter(torch.zeros(1, 1, n, n, n)) for n in sizes])
+        density_sizes = [max(self.density_resolution // 2 ** k, 2) for k in range(c.coarse_levels, -1, -1)]
+        self.density_grids = nn.ParameterList([nn.Parameter(torch.zeros(1, 1, n, n, n)) for n in density_sizes])
         self.feature_grids = nn.ParameterList(
             [nn.Parameter(torch.empty(1, c.feature_dim, n, n, n).uniform_(-1e-2, 1e-2)) for n in sizes])
         self.register_buffer("level_weights", torch.ones(len(sizes)), persistent=False)
@@ -143,6 +148,11 @@ class SceneGridField(nn.Module):
             nn.ReLU(inplace=True), nn.Linear(c.color_width, c.color_width), nn.ReLU(inplace=True),
             nn.Linear(c.color_width, 3))
         self.set_progress(0.0)
+
+    @property
+    def density_resolution(self) -> int:
+        """Voxels per side of the finest density grid."""
+        return self.config.density_resolution or self.config.resolution
 
     @property
     def density_grid(self) -> nn.Parameter:
@@ -208,23 +218,29 @@ class SceneGridField(nn.Module):
         a full-grid TV costs as much as the whole step on a CPU (measured, scene/README.md).
         Returns (mean density TV, mean feature TV per channel), each a scalar.
         """
-        n = self.config.resolution
         if max_points is not None and len(points) > max_points:
             # A random subset: the TV gradient is a smoothness prior, it needs coverage, not every sample
             # (measured: 13.25 dB held-out at 300 steps against 13.29 with every sample, scene/README.md).
             pick = torch.randint(0, len(points), (max_points,), generator=generator).to(points.device)
             points = points[pick]
+        dens = self._voxel_and_neighbours(self.density_grid, points)  # [1,4,M]
+        feat = self._voxel_and_neighbours(self.feature_grid, points)  # [F,4,M]
+        tv_d = ((dens[:, 1:] - dens[:, :1]) ** 2).mean()
+        tv_f = ((feat[:, 1:] - feat[:, :1]) ** 2).mean()
+        return tv_d, tv_f
+
+    @staticmethod
+    def _voxel_and_neighbours(grid: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+        """Values [C,4,M] of the M distinct voxels of `grid` [1,C,n,n,n] holding contracted points, and of their
+        +x, +y, +z neighbours."""
+        n = grid.shape[-1]
         idx = ((points.detach() / 2.0 + 1.0) * 0.5 * (n - 1)).floor().long().clamp(0, n - 2)  # [N,3] (x,y,z)
         # grid layout [1,C,D,H,W] = [1,C,z,y,x]
         flat = torch.unique((idx[:, 2] * n + idx[:, 1]) * n + idx[:, 0])  # [M] (1-D unique: 10x cheaper than rows)
         # The voxel and its +x, +y, +z neighbours in the flattened volume, gathered at once: each gather's
         # backward writes a gradient the size of the whole grid, so one gather per grid, not one per axis.
         nbr = torch.stack([flat, flat + 1, flat + n, flat + n * n]).reshape(-1)  # [4M]
-        dens = self.density_grid.reshape(-1)[nbr].reshape(4, -1)  # [4,M]
-        feat = self.feature_grid.reshape(self.config.feature_dim, -1)[:, nbr].reshape(self.config.feature_dim, 4, -1)
-        tv_d = ((dens[1:] - dens[:1]) ** 2).mean()
-        tv_f = ((feat[:, 1:] - feat[:, :1]) ** 2).mean()
-        return tv_d, tv_f
+        return grid.reshape(grid.shape[1], -1)[:, nbr].reshape(grid.shape[1], 4, -1)
 
     def forward(self, points: torch.Tensor, dirs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """sigma [N] and rgb [N,3] in [0,1] for contracted points [N,3] and unit directions [N,3]."""

@@ -115,6 +115,26 @@ def test_grid_tv_is_zero_on_a_constant_grid_and_local():
     assert tv_d.item() > 0 and 0 < touched <= 4  # one voxel and its three forward neighbours
 
 
+def test_density_grid_can_be_coarser_than_the_colour_grid():
+    from poseprobe_ros.core.fields.scene_field import SceneGridField, SceneGridFieldConfig
+
+    field = SceneGridField(SceneGridFieldConfig(resolution=16, density_resolution=8, coarse_levels=1))
+    assert [g.shape[-1] for g in field.density_grids] == [4, 8]
+    assert [g.shape[-1] for g in field.feature_grids] == [8, 16]
+    field.set_progress(1.0)
+    pts = torch.rand(20, 3) - 0.5
+    sigma, rgb = field(pts, torch.nn.functional.normalize(torch.randn(20, 3), dim=-1))
+    assert sigma.shape == (20,) and rgb.shape == (20, 3)
+    with torch.no_grad():
+        field.density_grid.normal_()
+        field.feature_grid.normal_()
+    tv_d, tv_f = field.total_variation(torch.tensor([[0.1, 0.2, -0.3]]))
+    (tv_d + tv_f).backward()
+    # Each grid's TV touches one voxel of its own resolution and its three forward neighbours.
+    assert 0 < (field.density_grid.grad != 0).sum().item() <= 4
+    assert 0 < (field.feature_grid.grad != 0).any(dim=1).sum().item() <= 4
+
+
 def test_colour_without_view_dependence_ignores_direction():
     from poseprobe_ros.core.fields.scene_field import SceneGridField, SceneGridFieldConfig
 
