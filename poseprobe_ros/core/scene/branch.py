@@ -84,8 +84,11 @@ class SceneLossConfig:
     """Dense depth prior from plane-sweep stereo (scene/plane_sweep.py, `set_depth_priors`); not in the paper."""
     use_mvs_depth: bool = True
     """Ablation switch for the dense depth prior (inactive while its weight is 0 or no priors are set)."""
-    depth_sigma_rel: float = 0.03
-    """Width of the depth prior's target distribution, as a fraction of the triangulated depth."""
+    depth_sigma_rel: float = 0.06
+    """Width of the depth prior's target distribution, as a fraction of the triangulated depth. Wide, because
+    the plane sweep's wrong depths are confident ones (periodic texture passes its NCC and distinctness tests):
+    measured with ground-truth poses, 400x300 / 480x360, 1400 steps, held-out PSNR with test-time refinement,
+    3 % -> 6 %: synthetic box 17.00 -> 17.36, DTU scan37 15.47 -> 15.47 (SSIM 0.570 -> 0.561; BENCHMARKS.md)."""
     depth_max_gap_px: float = 2.0
     """A match gives a depth only if its two rays pass within this many pixels (at that depth)."""
 
