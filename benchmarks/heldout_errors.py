@@ -31,26 +31,31 @@ import cv2  # noqa: E402
 
 from poseprobe_ros.bagio.reader import read_capture_bag  # noqa: E402
 from poseprobe_ros.core.geometry.camera import undistort_image  # noqa: E402
-from poseprobe_ros.core.scene.plane_sweep import PlaneSweepConfig  # noqa: E402
-from poseprobe_ros.core.scene.stage import (  # noqa: E402
-    full_image_matches, keyframe_depth_priors, pose_consistent_matches)
+from poseprobe_ros.core.scene.stage import SceneStageConfig, keyframe_depth_priors, stage_matches  # noqa: E402
 from run_header import run_header  # noqa: E402
 
 GROSS_LUMA = 0.4
 SHIFT_PX = 4
 
 
-def warp_mae(src: np.ndarray, K_src: np.ndarray, T_src: np.ndarray, depth: np.ndarray, dst: np.ndarray,
-             K_dst: np.ndarray, T_dst: np.ndarray, shift: tuple[int, int] = (0, 0)) -> tuple[float, int]:
-    """Mean |colour difference| (0-1) of src's pixels with a depth, splatted into dst (nearest pixel), and their count."""
+def splat(src: np.ndarray, K_src: np.ndarray, T_src: np.ndarray, depth: np.ndarray, K_dst: np.ndarray,
+          T_dst: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """src's colours [N,3] at its pixels with a depth, and their nearest pixels (u [N], v [N]) in the other view."""
     v, u = np.nonzero(depth > 0)
     X = np.linalg.inv(K_src) @ np.stack([u, v, np.ones_like(u)]).astype(np.float64) * depth[v, u]
     T = np.linalg.inv(T_dst) @ T_src
     p = K_dst @ (T[:3, :3] @ X + T[:3, 3:4])
-    uu = np.round(p[0] / p[2]).astype(int) + shift[0]
-    vv = np.round(p[1] / p[2]).astype(int) + shift[1]
-    ok = (p[2] > 0) & (uu >= 0) & (uu < dst.shape[1]) & (vv >= 0) & (vv < dst.shape[0])
-    diff = np.abs(src[v[ok], u[ok]].astype(np.float64) - dst[vv[ok], uu[ok]].astype(np.float64)) / 255.0
+    in_front = p[2] > 0
+    uv = np.round(p[:2, in_front] / p[2, in_front]).astype(int)
+    return src[v[in_front], u[in_front]].astype(np.float64), uv[0], uv[1]
+
+
+def splat_mae(colours: np.ndarray, uu: np.ndarray, vv: np.ndarray, dst: np.ndarray,
+              shift: tuple[int, int] = (0, 0)) -> tuple[float, int]:
+    """Mean |colour difference| (0-1) of splatted colours against dst, pixels moved by `shift`, and their count."""
+    uu, vv = uu + shift[0], vv + shift[1]
+    ok = (uu >= 0) & (uu < dst.shape[1]) & (vv >= 0) & (vv < dst.shape[0])
+    diff = np.abs(colours[ok] - dst[vv[ok], uu[ok]].astype(np.float64)) / 255.0
     return float(diff.mean()) if ok.any() else float("nan"), int(ok.sum())
 
 
@@ -73,9 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     bag = read_capture_bag(args.bag)
     frames, gt = bag.frames, bag.ground_truth
     poses = [gt.T_world_camera[f.stamp] for f in frames]
-    matches, _ = full_image_matches(frames)
-    matches, _ = pose_consistent_matches(frames, poses, matches, 8.0)
-    priors, note = keyframe_depth_priors(frames, poses, matches, PlaneSweepConfig())
+    stage = SceneStageConfig()  # the stage's own matches and sweep, as at full resolution
+    matches, _ = stage_matches(frames, poses, stage)
+    priors, note = keyframe_depth_priors(frames, poses, matches, stage.plane_sweep)
     print(note, flush=True)
     keyframes = [undistort_image(f.rgb, f.camera)[..., :3] for f in frames]
     rows = []
@@ -83,10 +88,11 @@ def main(argv: list[str] | None = None) -> int:
         reference = undistort_image(ev.rgb, ev.camera)[..., :3]
         row: dict = {"stamp": str(ev.stamp), "warps": []}
         for i, f in enumerate(frames):
-            args_i = (keyframes[i], np.asarray(f.camera.K), poses[i], priors[i], reference, np.asarray(ev.camera.K),
-                      ev.T_world_camera)
-            mae, n = warp_mae(*args_i)
-            shifted = [warp_mae(*args_i, shift=s)[0] for s in ((SHIFT_PX, 0), (-SHIFT_PX, 0), (0, SHIFT_PX), (0, -SHIFT_PX))]
+            splatted = splat(keyframes[i], np.asarray(f.camera.K), poses[i], priors[i], np.asarray(ev.camera.K),
+                             ev.T_world_camera)
+            mae, n = splat_mae(*splatted, reference)
+            shifted = [splat_mae(*splatted, reference, shift=s)[0]
+                       for s in ((SHIFT_PX, 0), (-SHIFT_PX, 0), (0, SHIFT_PX), (0, -SHIFT_PX))]
             row["warps"].append({"keyframe": i, "pixels": n, "mae": mae, f"mae_shifted_{SHIFT_PX}px": float(np.mean(shifted))})
         found = sorted(args.renders.glob(f"eval_{k:02d}_*_rgb.png"))
         if found:

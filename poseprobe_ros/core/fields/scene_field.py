@@ -134,12 +134,14 @@ class SceneGridField(nn.Module):
         self.config = config or SceneGridFieldConfig()
         c = self.config
         # Levels coarsest first; the last one is the finest (`density_grid`, `feature_grid`).
-        sizes = [max(c.resolution // 2 ** k, 2) for k in range(c.coarse_levels, -1, -1)]
-        density_sizes = [max(self.density_resolution // 2 ** k, 2) for k in range(c.coarse_levels, -1, -1)]
-        self.density_grids = nn.ParameterList([nn.Parameter(torch.zeros(1, 1, n, n, n)) for n in density_sizes])
+        def pyramid(finest: int) -> list[int]:
+            return [max(finest // 2 ** k, 2) for k in range(c.coarse_levels, -1, -1)]
+
+        self.density_grids = nn.ParameterList(
+            [nn.Parameter(torch.zeros(1, 1, n, n, n)) for n in pyramid(self.density_resolution)])
         self.feature_grids = nn.ParameterList(
-            [nn.Parameter(torch.empty(1, c.feature_dim, n, n, n).uniform_(-1e-2, 1e-2)) for n in sizes])
-        self.register_buffer("level_weights", torch.ones(len(sizes)), persistent=False)
+            [nn.Parameter(torch.empty(1, c.feature_dim, n, n, n).uniform_(-1e-2, 1e-2)) for n in pyramid(c.resolution)])
+        self.register_buffer("level_weights", torch.ones(c.coarse_levels + 1), persistent=False)
         self.pos_encoding = PositionalEncoding(3, c.n_freq_pos)
         self.dir_encoding = PositionalEncoding(3, c.n_freq_dir)
         dir_dim = self.dir_encoding.out_dim if c.view_dependent else 0

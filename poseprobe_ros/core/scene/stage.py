@@ -95,6 +95,18 @@ def pose_consistent_matches(frames: Sequence[Frame], poses: Sequence[np.ndarray]
     return out, dropped
 
 
+def stage_matches(frames: Sequence[Frame], poses: Sequence[np.ndarray], cfg: SceneStageConfig) -> tuple[list, str]:
+    """The stage's scene matches (none if `cfg.scene_matches` is off), those off the poses' epipolar lines dropped,
+    and a one-line note."""
+    if not cfg.scene_matches:
+        return [], "L_GeoSce off"
+    matches, note = full_image_matches(frames, cfg.device)
+    if matches:
+        matches, dropped = pose_consistent_matches(frames, poses, matches, cfg.match_epipolar_px)
+        note += f", {dropped} of them > {cfg.match_epipolar_px:g} px off the poses' epipolar lines dropped"
+    return matches, note
+
+
 def sweep_range(frames: Sequence[Frame], poses: Sequence[np.ndarray], matches) -> tuple[float, float]:
     """Camera-depth range to sweep: the triangulated matches' 2-98 % depths, widened; else 0.3-3x the camera distance."""
     from ..geometry.camera import undistort_uv
@@ -241,10 +253,7 @@ def _fit_downscaled(frames: Sequence[Frame], poses: Sequence[np.ndarray], cfg: S
         start = [joint.branch.T_probe_camera(v) for v in joint.view_ids]
         if not all(np.allclose(a, b, atol=1e-6) for a, b in zip(poses, start)):
             raise ValueError("joint training: the poses given are not the object branch's current ones")
-    matches, note = full_image_matches(frames, cfg.device) if cfg.scene_matches else ([], "L_GeoSce off")
-    if matches:
-        matches, dropped = pose_consistent_matches(frames, poses, matches, cfg.match_epipolar_px)
-        note += f", {dropped} of them > {cfg.match_epipolar_px:g} px off the poses' epipolar lines dropped"
+    matches, note = stage_matches(frames, poses, cfg)
     say(f"scene stage: {len(frames)} views {frames[0].camera.width}x{frames[0].camera.height}, {note}")
     priors = None
     if cfg.depth_priors and len(frames) > 1:
