@@ -218,40 +218,77 @@ class SceneGridField(nn.Module):
 
         Only the finest level, and only the voxels this step's rays touch (the ones the photometric loss moves):
         a full-grid TV costs as much as the whole step on a CPU (measured, scene/README.md).
-        Returns (mean density TV, mean feature TV per channel), each a scalar.
+        Returns (mean density TV, mean feature TV per channel), each a differentiable scalar. Training adds the
+        same gradient without autograd (`add_total_variation_grad`); this form is its reference.
         """
+        points = self.tv_sample(points, max_points, generator)
+        tvs = []
+        for grid in (self.density_grid, self.feature_grid):
+            flat, nbr = self._voxel_and_neighbours(grid.shape[-1], points)
+            values = grid.reshape(grid.shape[1], -1)
+            tvs.append(((values[:, nbr] - values[:, flat][:, None]) ** 2).mean())
+        return tvs[0], tvs[1]
+
+    @torch.no_grad()
+    def add_total_variation_grad(self, points: torch.Tensor, density_weight: float, feature_weight: float,
+                                 max_points: int | None = None,
+                                 generator: torch.Generator | None = None) -> tuple[float, float]:
+        """Add the gradient of `density_weight * tv_d + feature_weight * tv_f` (`total_variation`) straight into
+        the finest grids' `.grad`; call it after the backward pass. Returns (tv_d, tv_f).
+
+        Why not autograd: the gather's backward writes a zero-filled gradient the size of the whole grid and
+        autograd then adds it to grid_sample's, two passes over 100 MB for a few thousand voxels (DVGO adds its
+        TV gradient the same way). Measured: 486 -> 395 ms per step, scene/README.md.
+        """
+        points = self.tv_sample(points.detach(), max_points, generator)
+        tvs = []
+        for grid, weight in ((self.density_grid, density_weight), (self.feature_grid, feature_weight)):
+            flat, nbr = self._voxel_and_neighbours(grid.shape[-1], points)
+            values = grid.reshape(grid.shape[1], -1)
+            diff = values[:, nbr] - values[:, flat][:, None]  # [C,3,M]
+            tvs.append(float((diff ** 2).mean()))
+            if weight == 0.0:
+                continue
+            g = diff * (2.0 * weight / diff.numel())  # d(weight * mean(diff^2)) / d(neighbour value)
+            if grid.grad is None:  # e.g. a level closed by c2f, which no ray reached this step
+                grid.grad = torch.zeros_like(grid)
+            grad = grid.grad.view(grid.shape[1], -1)
+            grad.index_add_(1, nbr.reshape(-1), g.reshape(grid.shape[1], -1))
+            grad.index_add_(1, flat, -g.sum(1))
+        return tvs[0], tvs[1]
+
+    @staticmethod
+    def tv_sample(points: torch.Tensor, max_points: int | None = None,
+                  generator: torch.Generator | None = None) -> torch.Tensor:
+        """At most `max_points` of the contracted `points` [N,3], drawn at random, whose voxels the TV takes."""
         if max_points is not None and len(points) > max_points:
             # A random subset: the TV gradient is a smoothness prior, it needs coverage, not every sample
             # (measured: 13.25 dB held-out at 300 steps against 13.29 with every sample, scene/README.md).
             pick = torch.randint(0, len(points), (max_points,), generator=generator).to(points.device)
             points = points[pick]
-        dens = self._voxel_and_neighbours(self.density_grid, points)  # [1,4,M]
-        feat = self._voxel_and_neighbours(self.feature_grid, points)  # [F,4,M]
-        tv_d = ((dens[:, 1:] - dens[:, :1]) ** 2).mean()
-        tv_f = ((feat[:, 1:] - feat[:, :1]) ** 2).mean()
-        return tv_d, tv_f
+        return points
 
     @staticmethod
-    def _voxel_and_neighbours(grid: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-        """Values [C,4,M] of the M distinct voxels of `grid` [1,C,n,n,n] holding contracted points, and of their
-        +x, +y, +z neighbours."""
-        n = grid.shape[-1]
+    def _voxel_and_neighbours(n: int, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Flat indices into a grid of n^3 voxels: the M distinct voxels [M] holding contracted points [N,3],
+        and their +x, +y, +z neighbours [3,M]."""
         idx = ((points.detach() / 2.0 + 1.0) * 0.5 * (n - 1)).floor().long().clamp(0, n - 2)  # [N,3] (x,y,z)
         # grid layout [1,C,D,H,W] = [1,C,z,y,x]
         flat = torch.unique((idx[:, 2] * n + idx[:, 1]) * n + idx[:, 0])  # [M] (1-D unique: 10x cheaper than rows)
-        # The voxel and its +x, +y, +z neighbours in the flattened volume, gathered at once: each gather's
-        # backward writes a gradient the size of the whole grid, so one gather per grid, not one per axis.
-        nbr = torch.stack([flat, flat + 1, flat + n, flat + n * n]).reshape(-1)  # [4M]
-        return grid.reshape(grid.shape[1], -1)[:, nbr].reshape(grid.shape[1], 4, -1)
+        return flat, torch.stack([flat + 1, flat + n, flat + n * n])
 
     def forward(self, points: torch.Tensor, dirs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """sigma [N] and rgb [N,3] in [0,1] for contracted points [N,3] and unit directions [N,3]."""
         if points.shape[-1] != 3 or dirs.shape != points.shape:
             raise ValueError(f"points/dirs must both be [N,3], got {tuple(points.shape)} / {tuple(dirs.shape)}")
         sigma, _ = self.density(points)
+        return sigma, self.color(points, dirs)
+
+    def color(self, points: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
+        """rgb [N,3] in [0,1] at contracted points [N,3] seen along unit directions [N,3]."""
         feat = self._interp_levels(self.feature_grids, points)  # [N,F]
         parts = [feat, self.pos_encoding(points / 2.0)]
         if self.config.view_dependent:
             parts.append(self.dir_encoding(dirs))
         x = torch.cat(parts, dim=-1)
-        return sigma, torch.sigmoid(self.color_mlp(x))
+        return torch.sigmoid(self.color_mlp(x))

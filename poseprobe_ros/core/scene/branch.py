@@ -167,8 +167,8 @@ class _PairMatches:
 class SceneBranch:
     """The scene NeRF, its views and its losses; the pipeline owns the optimiser and sums the losses.
 
-    Method contract: `add_view(index, frame)`, `set_matches(list)`, `loss(step) -> dict`,
-    `parameter_groups()`, `learning_rate(step)`, `render(T_probe_camera, camera)`.
+    Method contract: `add_view(index, frame)`, `set_matches(list)`, `loss(step) -> dict` (backward their sum,
+    then `add_direct_gradients()`), `parameter_groups()`, `learning_rate(step)`, `render(T_probe_camera, camera)`.
     """
 
     def __init__(self, pose_fn: PoseFn, config: SceneBranchConfig | None = None) -> None:
@@ -186,6 +186,7 @@ class SceneBranch:
         self.matches: list[_PairMatches] = []
         self.scale: float | None = None
         self._generator = torch.Generator().manual_seed(0)
+        self._tv_points: torch.Tensor | None = None  # the TV's sample points, drawn by `loss`
 
     # ---- data -----------------------------------------------------------------------------------------------
     def add_view(self, index: int, frame: Frame) -> None:
@@ -338,9 +339,9 @@ class SceneBranch:
         if c.losses.use_dist:
             losses[SceneLoss.DIST] = c.losses.dist_weight * distortion_loss(out.weights, out.s_edges)
         if c.losses.enabled(SceneLoss.TV) and isinstance(self.field, SceneGridField):
-            tv_d, tv_f = self.field.total_variation(out.points.reshape(-1, 3), c.losses.tv_points or None,
-                                                    self._generator)
-            losses[SceneLoss.TV] = c.losses.tv_weight * tv_d + c.losses.tv_feature_weight * tv_f
+            # Its gradient goes in after the backward pass (add_direct_gradients): drawn here, in step order.
+            self._tv_points = self.field.tv_sample(out.points.reshape(-1, 3).detach(), c.losses.tv_points or None,
+                                                   self._generator)
         all_dirs = torch.cat(dirs)
         all_origins = torch.cat(origins)
         surface = all_origins + out.depth[:, None] * all_dirs  # [R,3] normalised units
@@ -364,6 +365,16 @@ class SceneBranch:
                 [ray_view[k] for k in pick.tolist()], torch.cat(ray_uv)[pick], surface[pick],
                 out.opacity[pick], poses, scale)
         return losses
+
+    def add_direct_gradients(self) -> dict[SceneLoss, torch.Tensor]:
+        """Call after the backward pass of `loss`: adds the gradients of the terms written without autograd
+        (the grid TV, SceneGridField.add_total_variation_grad) and returns their weighted values, for the log."""
+        if self._tv_points is None:
+            return {}
+        c = self.config.losses
+        tv_d, tv_f = self.field.add_total_variation_grad(self._tv_points, c.tv_weight, c.tv_feature_weight)
+        self._tv_points = None
+        return {SceneLoss.TV: torch.tensor(c.tv_weight * tv_d + c.tv_feature_weight * tv_f)}
 
     @staticmethod
     def _split(total: int, sizes: list[int]) -> list[int]:

@@ -45,6 +45,10 @@ class SamplingConfig:
     contracted_deltas: bool = True
     """Measure interval lengths in contracted space: the background shell then has the same optical
     extent as the inner ball, so far 'billboards' no longer win over geometry near the probe."""
+    color_weight_threshold: float = 1e-4
+    """Query the colour only at samples whose compositing weight exceeds this (DVGO's fast_color_thres, the
+    same value); the rest composite as black. 0: every sample. Fields with a `color` method (the grid) only.
+    Measured at 1400 steps: 22-25 % off the step, held-out PSNR within 0.03 dB (scene/README.md)."""
 
 
 def scene_scale(T_probe_camera_list: list[np.ndarray], camera_radius: float = 1.0) -> float:
@@ -123,15 +127,25 @@ def render_rays(field, origins_n: torch.Tensor, dirs: torch.Tensor, config: Samp
     points = origins_n[:, None, :] + t_mid[..., None] * dirs[:, None, :]  # [R,S,3]
     dirs_s = dirs[:, None, :].expand_as(points)  # [R,S,3]
     points_c = contract(points)  # [R,S,3]
-    sigma, rgb = field(points_c.reshape(-1, 3), dirs_s.reshape(-1, 3))
+    skip_colour = config.color_weight_threshold > 0.0 and hasattr(field, "color")
+    if skip_colour:
+        sigma, _ = field.density(points_c.reshape(-1, 3))
+    else:
+        sigma, rgb = field(points_c.reshape(-1, 3), dirs_s.reshape(-1, 3))
+        rgb = rgb.reshape(n_rays, -1, 3)  # [R,S,3]
     sigma = sigma.reshape(n_rays, -1)  # [R,S]
-    rgb = rgb.reshape(n_rays, -1, 3)  # [R,S,3]
     if config.contracted_deltas:
         edge_points = contract(origins_n[:, None, :] + t_edges[..., None] * dirs[:, None, :])  # [R,S+1,3]
         delta = (edge_points[:, 1:] - edge_points[:, :-1]).norm(dim=-1)  # [R,S]
     else:
         delta = t_edges[:, 1:] - t_edges[:, :-1]  # [R,S]
     w = composite_weights(sigma, delta)
+    if skip_colour:
+        # Samples that cannot show (empty space, behind the surface) skip the colour MLP, the step's main cost.
+        keep = (w.detach() > config.color_weight_threshold).reshape(-1)
+        rgb_kept = field.color(points_c.reshape(-1, 3)[keep], dirs_s.reshape(-1, 3)[keep])
+        rgb = torch.zeros(keep.shape[0], 3, dtype=rgb_kept.dtype, device=rgb_kept.device)
+        rgb = rgb.index_put((keep.nonzero()[:, 0],), rgb_kept).reshape(n_rays, -1, 3)
     opacity = w.sum(-1)
     depth = (w * t_mid).sum(-1) / opacity.clamp_min(1e-6)
     return RenderOutput((w[..., None] * rgb).sum(1), depth, opacity, w, s_edges, points_c)

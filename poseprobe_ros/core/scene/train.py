@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Callable, Sequence
 import numpy as np
 import torch
 
+from ..malloc import keep_freed_memory
 from ..types import Frame
 from .branch import SceneBranch, SceneBranchConfig, SceneLoss
 
@@ -77,6 +78,7 @@ def train_scene(frames: Sequence[Frame], poses, config: SceneBranchConfig | None
         the trained branch and its stats.
     """
     torch.set_flush_denormal(True)
+    keep_freed_memory()
     config = config or SceneBranchConfig()
     pose_fn = poses if callable(poses) else fixed_pose_fn(poses)
     if max_steps is not None:
@@ -144,6 +146,7 @@ def train_scene(frames: Sequence[Frame], poses, config: SceneBranchConfig | None
             obj_total, object_log = joint.loss()
             total = total + obj_total
         total.backward()
+        losses.update(branch.add_direct_gradients())
         if not branch.poses_trainable(step):
             for g in opt.param_groups:
                 if g["name"] == "poses":

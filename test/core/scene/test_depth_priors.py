@@ -115,6 +115,26 @@ def test_grid_tv_is_zero_on_a_constant_grid_and_local():
     assert tv_d.item() > 0 and 0 < touched <= 4  # one voxel and its three forward neighbours
 
 
+def test_direct_tv_gradient_equals_autograd_of_the_tv():
+    from poseprobe_ros.core.fields.scene_field import SceneGridField, SceneGridFieldConfig
+
+    field = SceneGridField(SceneGridFieldConfig(resolution=8, density_resolution=4, coarse_levels=1))
+    with torch.no_grad():
+        field.density_grid.normal_()
+        field.feature_grid.normal_()
+    # Neighbouring points: voxels that are each other's neighbours, so index_add_ must accumulate.
+    points = torch.rand(200, 3) * 1.5 - 0.75
+    tv_d, tv_f = field.total_variation(points)
+    (0.3 * tv_d + 0.7 * tv_f).backward()
+    reference = [field.density_grid.grad.clone(), field.feature_grid.grad.clone()]
+    field.zero_grad(set_to_none=False)  # the direct form adds to a gradient already there
+    field.feature_grid.grad = None  # ...or makes one
+    values = field.add_total_variation_grad(points, 0.3, 0.7)
+    assert values == pytest.approx((tv_d.item(), tv_f.item()), rel=1e-6)
+    for got, want in zip([field.density_grid.grad, field.feature_grid.grad], reference):
+        assert torch.allclose(got, want, atol=1e-7) and want.abs().sum() > 0
+
+
 def test_density_grid_can_be_coarser_than_the_colour_grid():
     from poseprobe_ros.core.fields.scene_field import SceneGridField, SceneGridFieldConfig
 

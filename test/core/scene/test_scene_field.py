@@ -37,3 +37,30 @@ def test_outputs_in_range():
     sigma, rgb = field(torch.randn(100, 3), torch.nn.functional.normalize(torch.randn(100, 3), dim=-1))
     assert sigma.shape == (100,) and rgb.shape == (100, 3)
     assert torch.all(sigma >= 0) and torch.all((rgb >= 0) & (rgb <= 1))
+
+
+def test_colour_skip_composites_skipped_samples_as_black_and_keeps_the_rest():
+    from poseprobe_ros.core.fields.scene_field import SceneGridField, SceneGridFieldConfig
+    from poseprobe_ros.core.scene.sampling import SamplingConfig, render_rays
+
+    field = SceneGridField(SceneGridFieldConfig(resolution=16))
+    field.set_progress(1.0)
+    with torch.no_grad():  # a dense slab across the rays: weights from ~0 (behind it) to large (at it)
+        field.density_grid[..., 6:9, :, :] = 8.0
+    origins = torch.tensor([[0.0, 0.0, -1.5]]).repeat(6, 1)
+    dirs = torch.nn.functional.normalize(torch.randn(6, 3) * 0.1 + torch.tensor([0.0, 0.0, 1.0]), dim=-1)
+
+    def render(threshold):
+        torch.manual_seed(0)
+        return render_rays(field, origins, dirs, SamplingConfig(color_weight_threshold=threshold), stratified=True)
+
+    full, tiny, skip = render(0.0), render(1e-12), render(1e-2)
+    assert torch.allclose(full.rgb, tiny.rgb, atol=1e-6)
+    assert torch.equal(full.weights, skip.weights)  # the geometry does not change
+    kept = full.weights > 1e-2
+    assert 0 < kept.sum() < kept.numel()
+    # The colour lost is at most the skipped samples' weight share.
+    lost = (full.weights * ~kept).sum(-1)
+    assert ((full.rgb - skip.rgb).abs().max(-1).values <= lost + 1e-6).all()
+    skip.rgb.sum().backward()
+    assert field.feature_grid.grad is not None
