@@ -238,7 +238,8 @@ class SceneGridField(nn.Module):
 
         Why not autograd: the gather's backward writes a zero-filled gradient the size of the whole grid and
         autograd then adds it to grid_sample's, two passes over 100 MB for a few thousand voxels (DVGO adds its
-        TV gradient the same way). Measured: 486 -> 395 ms per step, scene/README.md.
+        TV gradient the same way). Measured with the allocator change: 383 -> 282 ms per step
+        (BENCHMARKS.md, Step cost).
         """
         points = self.tv_sample(points.detach(), max_points, generator)
         tvs = []

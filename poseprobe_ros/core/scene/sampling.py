@@ -141,7 +141,7 @@ def render_rays(field, origins_n: torch.Tensor, dirs: torch.Tensor, config: Samp
         delta = t_edges[:, 1:] - t_edges[:, :-1]  # [R,S]
     w = composite_weights(sigma, delta)
     if skip_colour:
-        # Samples that cannot show (empty space, behind the surface) skip the colour MLP, the step's main cost.
+        # Samples that cannot show (empty space, behind the surface) skip the colour MLP, a quarter of the step.
         keep = (w.detach() > config.color_weight_threshold).reshape(-1)
         rgb_kept = field.color(points_c.reshape(-1, 3)[keep], dirs_s.reshape(-1, 3)[keep])
         rgb = torch.zeros(keep.shape[0], 3, dtype=rgb_kept.dtype, device=rgb_kept.device)

@@ -78,7 +78,7 @@ def train_scene(frames: Sequence[Frame], poses, config: SceneBranchConfig | None
         the trained branch and its stats.
     """
     torch.set_flush_denormal(True)
-    keep_freed_memory()
+    keep_freed_memory()  # the step's 100 MB gradient buffers reuse their pages (core/malloc.py)
     config = config or SceneBranchConfig()
     pose_fn = poses if callable(poses) else fixed_pose_fn(poses)
     if max_steps is not None:
