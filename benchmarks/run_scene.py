@@ -23,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import torch  # noqa: E402
 
 from poseprobe_ros.bagio.reader import read_capture_bag  # noqa: E402
+from poseprobe_ros.core.geometry.alignment import Sim3  # noqa: E402
 from poseprobe_ros.core.geometry.quaternion import pose_to_matrix  # noqa: E402
 from poseprobe_ros.core.novel_view_eval import (  # noqa: E402
     NovelViewEvalConfig, align_training_poses, identity_sim3, probe_from_world)
@@ -46,6 +47,13 @@ def look_at_point(T_world_camera_list: list[np.ndarray]) -> np.ndarray:
     return np.linalg.solve(A, b)
 
 
+def development_poses(T_world_camera_list: list[np.ndarray]) -> tuple[list[np.ndarray], Sim3]:
+    """Development mode: ground-truth poses re-centred at the cameras' fixation point (it stands in for the
+    probe frame, whose origin is the probe centre). Returns the poses and the world -> that frame Sim(3)."""
+    sim3 = identity_sim3(look_at_point(T_world_camera_list))
+    return [probe_from_world(sim3, T) for T in T_world_camera_list], sim3
+
+
 def read_tum(path: Path) -> dict[str, np.ndarray]:
     """{stamp string: T_probe_camera} from a poses_tum.txt."""
     poses = {}
@@ -67,11 +75,7 @@ def run_bag(bag_path: str, budget_s: float, downscale: int, poses_tum: Path | No
     gt = bag.ground_truth
     gt_train = [gt.T_world_camera[f.stamp] for f in frames]
     if poses_tum is None:
-        # Development mode: ground-truth training poses, re-centred at the cameras' fixation point
-        # (stands in for the probe frame, whose origin is the probe centre).
-        centre = look_at_point(gt_train)
-        sim3 = identity_sim3(centre)
-        poses = [probe_from_world(sim3, T) for T in gt_train]
+        poses, sim3 = development_poses(gt_train)
         pose_source = "GROUND TRUTH training poses (development mode)"
     else:
         est = read_tum(poses_tum)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -38,20 +37,14 @@ def time_steps(bag_path: str, steps: int, skip: int, allocator: bool, overrides:
     from poseprobe_ros.bagio.reader import read_capture_bag
     from poseprobe_ros.core.scene import train
     from poseprobe_ros.core.scene.stage import SceneStageConfig
-    from run_scene import look_at_point
+    from run_scene import development_poses
 
     torch.set_num_threads(1)
     if not allocator:
         train.keep_freed_memory = lambda: False  # the ablation: glibc as the process found it
     bag = read_capture_bag(bag_path)
     frames = bag.frames[:3]
-    T_world = [bag.ground_truth.T_world_camera[f.stamp] for f in frames]
-    centre = look_at_point(T_world)  # the scene branch wants its origin where the cameras look
-    poses = []
-    for T in T_world:
-        T = T.copy()
-        T[:3, 3] -= centre
-        poses.append(T)
+    poses, _ = development_poses([bag.ground_truth.T_world_camera[f.stamp] for f in frames])
     config = SceneStageConfig().branch
     for item in overrides:
         apply_override(config, item)
@@ -83,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.variants:
         out = subprocess.run([sys.executable, __file__, "--bag", args.bag, "--steps", str(args.steps),
                               "--skip", str(args.skip), "--child", name],
-                             check=True, capture_output=True, text=True, env=dict(os.environ))
+                             check=True, capture_output=True, text=True)
         results["variants"][name] = json.loads(out.stdout.strip().splitlines()[-1])
         print(f"{name}: {results['variants'][name]['ms_per_step']:.0f} ms/step", flush=True)
     Path(args.out).write_text(json.dumps(results, indent=1) + "\n")

@@ -222,31 +222,25 @@ class SceneGridField(nn.Module):
         same gradient without autograd (`add_total_variation_grad`); this form is its reference.
         """
         points = self.tv_sample(points, max_points, generator)
-        tvs = []
-        for grid in (self.density_grid, self.feature_grid):
-            flat, nbr = self._voxel_and_neighbours(grid.shape[-1], points)
-            values = grid.reshape(grid.shape[1], -1)
-            tvs.append(((values[:, nbr] - values[:, flat][:, None]) ** 2).mean())
-        return tvs[0], tvs[1]
+        tv_d, tv_f = ((self._forward_differences(grid, points)[2] ** 2).mean()
+                      for grid in (self.density_grid, self.feature_grid))
+        return tv_d, tv_f
 
     @torch.no_grad()
-    def add_total_variation_grad(self, points: torch.Tensor, density_weight: float, feature_weight: float,
-                                 max_points: int | None = None,
-                                 generator: torch.Generator | None = None) -> tuple[float, float]:
-        """Add the gradient of `density_weight * tv_d + feature_weight * tv_f` (`total_variation`) straight into
-        the finest grids' `.grad`; call it after the backward pass. Returns (tv_d, tv_f).
+    def add_total_variation_grad(self, points: torch.Tensor, density_weight: float,
+                                 feature_weight: float) -> tuple[float, float]:
+        """Add the gradient of `density_weight * tv_d + feature_weight * tv_f` (`total_variation` at the voxels of
+        `points`, already subsampled by `tv_sample`) straight into the finest grids' `.grad`; call it after the
+        backward pass. Returns (tv_d, tv_f).
 
         Why not autograd: the gather's backward writes a zero-filled gradient the size of the whole grid and
         autograd then adds it to grid_sample's, two passes over 100 MB for a few thousand voxels (DVGO adds its
         TV gradient the same way). Measured with the allocator change: 383 -> 282 ms per step
         (BENCHMARKS.md, Step cost).
         """
-        points = self.tv_sample(points.detach(), max_points, generator)
         tvs = []
         for grid, weight in ((self.density_grid, density_weight), (self.feature_grid, feature_weight)):
-            flat, nbr = self._voxel_and_neighbours(grid.shape[-1], points)
-            values = grid.reshape(grid.shape[1], -1)
-            diff = values[:, nbr] - values[:, flat][:, None]  # [C,3,M]
+            flat, nbr, diff = self._forward_differences(grid, points)  # diff [C,3,M]
             tvs.append(float((diff ** 2).mean()))
             if weight == 0.0:
                 continue
@@ -270,13 +264,17 @@ class SceneGridField(nn.Module):
         return points
 
     @staticmethod
-    def _voxel_and_neighbours(n: int, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Flat indices into a grid of n^3 voxels: the M distinct voxels [M] holding contracted points [N,3],
-        and their +x, +y, +z neighbours [3,M]."""
+    def _forward_differences(grid: torch.Tensor, points: torch.Tensor
+                             ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """For `grid` [1,C,n,n,n]: the flat indices of the M distinct voxels holding contracted points [N,3] [M],
+        of their +x, +y, +z neighbours [3,M], and the neighbours' values minus the voxel's [C,3,M]."""
+        n = grid.shape[-1]
         idx = ((points.detach() / 2.0 + 1.0) * 0.5 * (n - 1)).floor().long().clamp(0, n - 2)  # [N,3] (x,y,z)
         # grid layout [1,C,D,H,W] = [1,C,z,y,x]
         flat = torch.unique((idx[:, 2] * n + idx[:, 1]) * n + idx[:, 0])  # [M] (1-D unique: 10x cheaper than rows)
-        return flat, torch.stack([flat + 1, flat + n, flat + n * n])
+        nbr = torch.stack([flat + 1, flat + n, flat + n * n])
+        values = grid.reshape(grid.shape[1], -1)
+        return flat, nbr, values[:, nbr] - values[:, flat][:, None]
 
     def forward(self, points: torch.Tensor, dirs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """sigma [N] and rgb [N,3] in [0,1] for contracted points [N,3] and unit directions [N,3]."""

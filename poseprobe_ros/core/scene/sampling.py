@@ -144,8 +144,7 @@ def render_rays(field, origins_n: torch.Tensor, dirs: torch.Tensor, config: Samp
         # Samples that cannot show (empty space, behind the surface) skip the colour MLP, a quarter of the step.
         keep = (w.detach() > config.color_weight_threshold).reshape(-1)
         rgb_kept = field.color(points_c.reshape(-1, 3)[keep], dirs_s.reshape(-1, 3)[keep])
-        rgb = torch.zeros(keep.shape[0], 3, dtype=rgb_kept.dtype, device=rgb_kept.device)
-        rgb = rgb.index_put((keep.nonzero()[:, 0],), rgb_kept).reshape(n_rays, -1, 3)
+        rgb = rgb_kept.new_zeros(keep.shape[0], 3).index_put((keep,), rgb_kept).reshape(n_rays, -1, 3)
     opacity = w.sum(-1)
     depth = (w * t_mid).sum(-1) / opacity.clamp_min(1e-6)
     return RenderOutput((w[..., None] * rgb).sum(1), depth, opacity, w, s_edges, points_c)
