@@ -104,6 +104,7 @@ class PoseProbePipeline:
         self._structure: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # view -> (uv, probe points) from bundle adjustment
         self._adjusted_views: frozenset[int] = frozenset()  # registered views at the last full bundle adjustment
         self._scene_matches: dict[tuple[int, int], Matches] = {}  # full-image matches (undistorted)
+        self._pair_turns: dict[tuple[int, int], int] = {}  # (a, b) -> quarter turns of b its probe matches took
         self._rng = np.random.default_rng(self.config.seed)
         if getattr(self, "_matcher", None) is None:
             self._matcher = Matcher(self.config.matcher)
@@ -251,8 +252,12 @@ class PoseProbePipeline:
                 if (a, b) not in self._scene_matches:
                     va, vb = self._views[a], self._views[b]
                     t0 = time.perf_counter()
+                    # the pair's in-plane rotation is the probe matches' (no second search over the whole images)
+                    turns = self._pair_turns.get((a, b))
+                    if turns is None and (b, a) in self._pair_turns:
+                        turns = (-self._pair_turns[(b, a)]) % 4
                     m = self._scene_matcher.match(a, va.frame.rgb, va.frame.mask, b, vb.frame.rgb, vb.frame.mask,
-                                                  region="scene")
+                                                  region="scene", quarter_turns=None if turns is None else (turns,))
                     self._tick("matching", t0)
                     self._scene_matches[(a, b)] = Matches(undistort_uv(m.uv_a, va.frame.camera),
                                                           undistort_uv(m.uv_b, vb.frame.camera), m.confidence)
@@ -323,7 +328,9 @@ class PoseProbePipeline:
         t0 = time.perf_counter()
         m = self._matcher.match(a, va.frame.rgb, va.frame.mask, b, vb.frame.rgb, vb.frame.mask, region="probe")
         self._tick("matching", t0)
-        return Matches(undistort_uv(m.uv_a, va.frame.camera), undistort_uv(m.uv_b, vb.frame.camera), m.confidence)
+        self._pair_turns[(a, b)] = m.quarter_turns
+        return Matches(undistort_uv(m.uv_a, va.frame.camera), undistort_uv(m.uv_b, vb.frame.camera), m.confidence,
+                       m.quarter_turns)
 
     def _register_pnp(self, index: int, posed: list[int]) -> ViewEstimate:
         view = self._views[index]

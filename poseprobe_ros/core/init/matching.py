@@ -45,6 +45,14 @@ class MatcherConfig:
     side has this many pixels: small probes get many more, better-localised keypoints."""
     crop_margin: float = 0.15
     """Margin around the mask's bounding box, as a fraction of its size."""
+    quarter_turns: tuple[int, ...] = (0, 1, 2, 3)
+    """In-plane rotations of image b tried, in quarter turns (np.rot90); the one with the most epipolar-consistent
+    matches wins. Why: neither ALIKED nor LightGlue is rotation invariant, and a probe seen from two sides of a
+    table turns in the image by about the azimuth between the views. Measured on fresh synthetic scenes
+    (`benchmarks/rotated_matching.py`): pairs with 1-55 probe matches unrotated gave 140-740 right ones a
+    quarter or half turn away. (0,) switches the search off."""
+    epipolar_px: float = 3.0
+    """Fundamental-matrix RANSAC threshold (pixels) that scores each rotation's matches."""
 
 
 @dataclass
@@ -57,15 +65,17 @@ class Matches:
     """[N,2] pixels in image b."""
     confidence: np.ndarray
     """[N] in [0, 1] (w_x of eq:geo-cons)."""
+    quarter_turns: int = 0
+    """Quarter turns (np.rot90) image b was rotated by to be matched; uv_b are in the unrotated image."""
 
     def __len__(self) -> int:
         return len(self.uv_a)
 
     def subset(self, keep: np.ndarray) -> "Matches":
-        return Matches(self.uv_a[keep], self.uv_b[keep], self.confidence[keep])
+        return Matches(self.uv_a[keep], self.uv_b[keep], self.confidence[keep], self.quarter_turns)
 
     def swapped(self) -> "Matches":
-        return Matches(self.uv_b, self.uv_a, self.confidence)
+        return Matches(self.uv_b, self.uv_a, self.confidence, (-self.quarter_turns) % 4)
 
     @staticmethod
     def empty() -> "Matches":
@@ -92,6 +102,27 @@ def _dilate(mask: np.ndarray, px: int) -> np.ndarray:
         return mask.astype(bool)
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * px + 1, 2 * px + 1))
     return cv2.dilate(mask.astype(np.uint8), k) > 0
+
+
+def unrotate_uv(uv: np.ndarray, quarter_turns: int, width: int, height: int) -> np.ndarray:
+    """Pixels [N,2] of np.rot90(image, quarter_turns) back in the image (width x height) itself."""
+    u, v = uv[:, 0], uv[:, 1]
+    k = quarter_turns % 4
+    if k == 0:
+        return uv.copy()
+    if k == 1:
+        return np.stack([width - 1 - v, u], axis=1)
+    if k == 2:
+        return np.stack([width - 1 - u, height - 1 - v], axis=1)
+    return np.stack([v, height - 1 - u], axis=1)
+
+
+def epipolar_support(uv_a: np.ndarray, uv_b: np.ndarray, px: float) -> int:
+    """How many matches a fundamental-matrix RANSAC (px threshold) keeps; the raw count when too few to fit."""
+    if len(uv_a) < 8:
+        return 0
+    F, inl = cv2.findFundamentalMat(uv_a.astype(np.float64), uv_b.astype(np.float64), cv2.FM_RANSAC, px, 0.999)
+    return 0 if F is None or inl is None else int(inl.sum())
 
 
 def _inside(mask: np.ndarray, uv: np.ndarray) -> np.ndarray:
@@ -225,27 +256,50 @@ class Matcher:
         return feats
 
     def forget(self, key=None) -> None:
-        """Drop one cached image (or all)."""
+        """Drop one cached image, with its rotated copies (or all)."""
         if key is None:
             self._cache.clear()
-        else:
-            self._cache.pop(key, None)
+            return
+        self._cache.pop(key, None)
+        for k in range(1, 4):
+            self._cache.pop(("rot90", k, key), None)
 
     # -- matching -----------------------------------------------------------------------
-    def match(self, key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region: str = "probe") -> Matches:
+    def match(self, key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region: str = "probe",
+              quarter_turns: tuple[int, ...] | None = None) -> Matches:
         """Correspondences between two images.
 
         Args:
             key_a, key_b: cache keys (e.g. view indices).
             rgb_*: [H,W,3] uint8; mask_*: [H,W] bool probe masks.
             region: "probe" keeps matches with both ends inside the (dilated) masks; "scene" keeps all.
+            quarter_turns: rotations of image b to try (default: the config's); e.g. (m.quarter_turns,) reuses the
+                rotation an earlier match of the same pair found.
         Returns:
-            Matches (possibly empty).
+            Matches (possibly empty) of the rotation with the most epipolar-consistent matches (the first tried on
+            a tie), uv_b in the unrotated image b.
         """
         if region not in ("probe", "scene"):
             raise ConfigError(f"region must be 'probe' or 'scene', got {region!r}")
+        turns = tuple(self.config.quarter_turns if quarter_turns is None else quarter_turns) or (0,)
+        best, best_support = Matches.empty(), -1
+        for k in turns:
+            k %= 4
+            if k == 0:
+                m = self._match_rotated(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region)
+            else:
+                m = self._match_rotated(key_a, rgb_a, mask_a, ("rot90", k, key_b), np.rot90(rgb_b, k),
+                                        np.rot90(mask_b, k), region)
+                m = Matches(m.uv_a, unrotate_uv(m.uv_b, k, mask_b.shape[1], mask_b.shape[0]), m.confidence, k)
+            support = epipolar_support(m.uv_a, m.uv_b, self.config.epipolar_px) if len(turns) > 1 else len(m)
+            if support > best_support:
+                best, best_support = m, support
+        return best
+
+    def _match_rotated(self, key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region: str) -> Matches:
+        """Matches with uv_b in image b as given (already rotated by the caller)."""
         fa = self.features(key_a, rgb_a, mask_a)
-        fb = self.features(key_b, rgb_b, mask_b)
+        fb = self.features(key_b, np.ascontiguousarray(rgb_b), np.ascontiguousarray(mask_b))
         sel_a = fa.in_probe if region == "probe" else np.ones(len(fa.uv), bool)
         sel_b = fb.in_probe if region == "probe" else np.ones(len(fb.uv), bool)
         ia, ib = np.nonzero(sel_a)[0], np.nonzero(sel_b)[0]
