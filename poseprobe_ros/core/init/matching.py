@@ -53,6 +53,10 @@ class MatcherConfig:
     quarter or half turn away. (0,) switches the search off."""
     epipolar_px: float = 3.0
     """Fundamental-matrix RANSAC threshold (pixels) that scores each rotation's matches."""
+    search_long_side_px: int = 320
+    """Long side (pixels) of the probe crops (or whole images) the rotation search extracts its features on; 0:
+    the matching's own. ALIKED took 0.34 s per 320 px crop against 1.1 s at 640 px (2 threads), and the search
+    needs four extractions per image."""
 
 
 @dataclass
@@ -123,6 +127,17 @@ def epipolar_support(uv_a: np.ndarray, uv_b: np.ndarray, px: float) -> int:
         return 0
     F, inl = cv2.findFundamentalMat(uv_a.astype(np.float64), uv_b.astype(np.float64), cv2.FM_RANSAC, px, 0.999)
     return 0 if F is None or inl is None else int(inl.sum())
+
+
+def _mutual_nearest(da, db) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs of mutual nearest neighbours between descriptor sets [Na,D] and [Nb,D] (torch or numpy)."""
+    da, db = torch.as_tensor(da, dtype=torch.float32), torch.as_tensor(db, dtype=torch.float32)
+    with torch.inference_mode():
+        sim = da @ db.T
+        ab, ba = sim.argmax(1), sim.argmax(0)
+        keep = ba[ab] == torch.arange(len(da), device=da.device)
+    ia = torch.nonzero(keep)[:, 0]
+    return ia.cpu().numpy(), ab[ia].cpu().numpy()
 
 
 def _inside(mask: np.ndarray, uv: np.ndarray) -> np.ndarray:
@@ -208,19 +223,29 @@ class Matcher:
             self._aliked = (extractor, matcher, dev)
         return self._aliked
 
-    def features(self, key, rgb: np.ndarray, mask: np.ndarray) -> _Features:
-        """Cached features of one image (keypoints everywhere, flagged when inside the dilated mask)."""
+    def features(self, key, rgb: np.ndarray, mask: np.ndarray, long_side_px: int | None = None) -> _Features:
+        """Cached features of one image (keypoints everywhere, flagged when inside the dilated mask).
+
+        long_side_px: extract on the probe crop (or, without `probe_crop_px`, the whole image) resized to this long
+        side instead of the config's; the caller keys such features apart (the rotation search's)."""
         if key in self._cache:
             return self._cache[key]
         probe = _dilate(mask, self.config.mask_dilation_px)
         offset, scale = np.zeros(2), 1.0
-        if self.config.probe_crop_px > 0 and probe.any():
+        r0, r1, c0, c1 = 0, mask.shape[0], 0, mask.shape[1]
+        crop_px = self.config.probe_crop_px
+        if crop_px > 0 and probe.any():
             rows, cols = np.nonzero(probe)
             r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
             m = self.config.crop_margin * max(r1 - r0, c1 - c0)
             r0, c0 = int(max(0, r0 - m)), int(max(0, c0 - m))
             r1, c1 = int(min(mask.shape[0], r1 + m)), int(min(mask.shape[1], c1 + m))
-            scale = self.config.probe_crop_px / max(r1 - r0, c1 - c0)
+        else:
+            crop_px = 0
+        if long_side_px:
+            crop_px = long_side_px
+        if crop_px > 0:
+            scale = crop_px / max(r1 - r0, c1 - c0)
             crop = rgb[r0:r1, c0:c1]
             rgb = cv2.resize(crop, (max(1, round((c1 - c0) * scale)), max(1, round((r1 - r0) * scale))),
                              interpolation=cv2.INTER_CUBIC if scale > 1 else cv2.INTER_AREA)
@@ -260,9 +285,9 @@ class Matcher:
         if key is None:
             self._cache.clear()
             return
-        self._cache.pop(key, None)
-        for k in range(1, 4):
-            self._cache.pop(("rot90", k, key), None)
+        turned = [key] + [("rot90", k, key) for k in range(1, 4)]
+        for k in turned + [("search", t) for t in turned]:
+            self._cache.pop(k, None)
 
     # -- matching -----------------------------------------------------------------------
     def match(self, key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region: str = "probe",
@@ -276,33 +301,17 @@ class Matcher:
             quarter_turns: rotations of image b to try (default: the config's); e.g. (m.quarter_turns,) reuses the
                 rotation an earlier match of the same pair found.
         Returns:
-            Matches (possibly empty) of the rotation with the most epipolar-consistent matches (the first tried on
-            a tie), uv_b in the unrotated image b.
+            Matches (possibly empty) at the rotation `best_quarter_turn` picks, uv_b in the unrotated image b.
         """
         if region not in ("probe", "scene"):
             raise ConfigError(f"region must be 'probe' or 'scene', got {region!r}")
         turns = tuple(self.config.quarter_turns if quarter_turns is None else quarter_turns) or (0,)
-        best, best_support = Matches.empty(), -1
-        for k in turns:
-            k %= 4
-            if k == 0:
-                m = self._match_rotated(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region)
-            else:
-                m = self._match_rotated(key_a, rgb_a, mask_a, ("rot90", k, key_b), np.rot90(rgb_b, k),
-                                        np.rot90(mask_b, k), region)
-                m = Matches(m.uv_a, unrotate_uv(m.uv_b, k, mask_b.shape[1], mask_b.shape[0]), m.confidence, k)
-            support = epipolar_support(m.uv_a, m.uv_b, self.config.epipolar_px) if len(turns) > 1 else len(m)
-            if support > best_support:
-                best, best_support = m, support
-        return best
-
-    def _match_rotated(self, key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region: str) -> Matches:
-        """Matches with uv_b in image b as given (already rotated by the caller)."""
-        fa = self.features(key_a, rgb_a, mask_a)
-        fb = self.features(key_b, np.ascontiguousarray(rgb_b), np.ascontiguousarray(mask_b))
-        sel_a = fa.in_probe if region == "probe" else np.ones(len(fa.uv), bool)
-        sel_b = fb.in_probe if region == "probe" else np.ones(len(fb.uv), bool)
-        ia, ib = np.nonzero(sel_a)[0], np.nonzero(sel_b)[0]
+        if self.backend == "sift":
+            turns = (0,)  # SIFT's orientation assignment makes it rotation invariant already
+        k = turns[0] % 4 if len(turns) == 1 else self.best_quarter_turn(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b,
+                                                                        region, turns)
+        fa, ia = self._selected(key_a, rgb_a, mask_a, region)
+        fb, ib = self._selected(*self._turned(key_b, rgb_b, mask_b, k), region)
         if len(ia) < 2 or len(ib) < 2:
             return Matches.empty()
         if self.backend == "sift":
@@ -311,7 +320,42 @@ class Matcher:
             pa, pb, conf = self._match_lightglue(fa, ia, fb, ib)
         else:
             pa, pb, conf = self._match_lighterglue(fa, ia, fb, ib)
-        return Matches(fa.uv[ia[pa]], fb.uv[ib[pb]], conf)
+        return Matches(fa.uv[ia[pa]], unrotate_uv(fb.uv[ib[pb]], k, mask_b.shape[1], mask_b.shape[0]), conf, k)
+
+    def best_quarter_turn(self, key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region: str = "probe",
+                          turns: tuple[int, ...] = (0, 1, 2, 3)) -> int:
+        """The quarter turn of image b under which the most mutual-nearest-neighbour descriptor matches agree with
+        one fundamental matrix (the first of `turns` on a tie).
+
+        Why descriptors and not the full matcher: at a wrong rotation the nearest neighbours are random and few
+        agree epipolarly, so the cheap test separates the rotations as well as LightGlue does, and the matcher then
+        runs once, at the winner."""
+        side = self.config.search_long_side_px or None
+        fa, ia = self._selected(("search", key_a), rgb_a, mask_a, region, side)
+        best_k, best_support = turns[0] % 4, -1
+        for k in turns:
+            k %= 4
+            key, rgb, mask = self._turned(key_b, rgb_b, mask_b, k)
+            fb, ib = self._selected(("search", key), rgb, mask, region, side)
+            if len(ia) < 2 or len(ib) < 2:
+                continue
+            pa, pb = _mutual_nearest(fa.desc[ia], fb.desc[ib])
+            uv_b = unrotate_uv(fb.uv[ib[pb]], k, mask_b.shape[1], mask_b.shape[0])
+            support = epipolar_support(fa.uv[ia[pa]], uv_b, self.config.epipolar_px)
+            if support > best_support:
+                best_k, best_support = k, support
+        return best_k
+
+    def _turned(self, key, rgb, mask, k: int):
+        """(cache key, image, mask) of an image turned by k quarter turns (np.rot90)."""
+        if k % 4 == 0:
+            return key, rgb, mask
+        return ("rot90", k % 4, key), np.ascontiguousarray(np.rot90(rgb, k)), np.ascontiguousarray(np.rot90(mask, k))
+
+    def _selected(self, key, rgb, mask, region: str, long_side_px: int | None = None) -> tuple[_Features, np.ndarray]:
+        """An image's features and the indices of those the region keeps."""
+        f = self.features(key, rgb, mask, long_side_px)
+        return f, np.nonzero(f.in_probe if region == "probe" else np.ones(len(f.uv), bool))[0]
 
     def _match_sift(self, da: np.ndarray, db: np.ndarray):
         bf = cv2.BFMatcher(cv2.NORM_L2)

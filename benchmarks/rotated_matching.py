@@ -1,0 +1,101 @@
+"""Probe matches under in-plane rotation: for each view pair of fresh synthetic captures, LightGlue's matches at each
+quarter turn of image b, how many of them are right (ground-truth Sampson distance < 2 px), and the turn the
+matcher's cheap search (`Matcher.best_quarter_turn`: mutual nearest descriptors + fundamental RANSAC) picks.
+
+Usage:
+    .venv/bin/python benchmarks/rotated_matching.py [--kinds box can toy] [--seeds 101 102 103] [--out benchmarks/results_rotated_matching.json]
+
+The captures are rendered in memory (`poseprobe_ros.synth`, 3 views, 480x360); their seeds are none of the
+bundled bags'. Ground truth is used only to count right matches.
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from poseprobe_ros.core.config import PipelineConfig  # noqa: E402
+from poseprobe_ros.core.init.matching import Matcher  # noqa: E402
+from poseprobe_ros.synth.capture import CaptureConfig, make_capture  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def fundamental(T_world_a: np.ndarray, T_world_b: np.ndarray, K_a: np.ndarray, K_b: np.ndarray) -> np.ndarray:
+    """F with x_b^T F x_a = 0 for cameras T_world_camera (OpenCV optical frames)."""
+    T = np.linalg.inv(T_world_b) @ T_world_a
+    R, t = T[:3, :3], T[:3, 3]
+    tx = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+    return np.linalg.inv(K_b).T @ tx @ R @ np.linalg.inv(K_a)
+
+
+def sampson_px(F: np.ndarray, uv_a: np.ndarray, uv_b: np.ndarray) -> np.ndarray:
+    ha, hb = np.c_[uv_a, np.ones(len(uv_a))], np.c_[uv_b, np.ones(len(uv_b))]
+    Fa, Fb = ha @ F.T, hb @ F
+    num = np.sum(hb * Fa, axis=1) ** 2
+    return np.sqrt(num / (Fa[:, 0] ** 2 + Fa[:, 1] ** 2 + Fb[:, 0] ** 2 + Fb[:, 1] ** 2))
+
+
+def run_capture(kind: str, seed: int) -> list[dict]:
+    cap = make_capture(CaptureConfig(seed=seed, probe_kind=kind, n_views=3, n_eval=0))
+    views, K = cap.train, cap.camera.K
+    matcher = Matcher(PipelineConfig().matcher)
+    rows = []
+    for a, b in itertools.combinations(range(len(views)), 2):
+        va, vb = views[a], views[b]
+        F = fundamental(va.T_world_camera, vb.T_world_camera, K, K)
+        args = (a, va.image.rgb, va.image.mask, b, vb.image.rgb, vb.image.mask)
+        per_turn = {}
+        for k in range(4):
+            m = matcher.match(*args, quarter_turns=(k,))
+            right = int((sampson_px(F, m.uv_a, m.uv_b) < 2.0).sum()) if len(m) else 0
+            per_turn[str(k)] = {"matches": len(m), "right": right}
+        t0 = time.perf_counter()
+        picked = matcher.best_quarter_turn(*args)
+        search_s = time.perf_counter() - t0  # features cached by then: the search's own cost
+        best = max(range(4), key=lambda k: per_turn[str(k)]["right"])
+        rows.append({"capture": f"{kind}_{seed}", "pair": [a, b], "per_turn": per_turn, "picked": picked,
+                     "most_right": best, "search_s": search_s})
+        line = " ".join(f"{k * 90:3d}:{v['matches']:4d}/{v['right']:4d}" for k, v in
+                        ((int(k), v) for k, v in per_turn.items()))
+        print(f"{kind}_{seed} {a}-{b}  {line}  picked {picked * 90:3d}, most right {best * 90:3d}", flush=True)
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--kinds", nargs="*", default=["box", "can", "toy"])
+    ap.add_argument("--seeds", nargs="*", type=int, default=[101, 102, 103])
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results_rotated_matching.json")
+    args = ap.parse_args(argv)
+    torch.set_flush_denormal(True)
+    print("capture pair  turn(deg):matches/right ...")
+    rows = [r for kind in args.kinds for seed in args.seeds for r in run_capture(kind, seed)]
+    at_zero = sum(r["per_turn"]["0"]["right"] for r in rows)
+    picked = sum(r["per_turn"][str(r["picked"])]["right"] for r in rows)
+    agree = sum(r["per_turn"][str(r["picked"])]["right"] == r["per_turn"][str(r["most_right"])]["right"] for r in rows)
+    summary = {"pairs": len(rows), "right_matches_unrotated": at_zero, "right_matches_at_picked_turn": picked,
+               "picked_is_most_right": agree, "pairs_with_under_30_right_unrotated":
+               sum(r["per_turn"]["0"]["right"] < 30 for r in rows),
+               "pairs_with_under_30_right_at_picked_turn": sum(r["per_turn"][str(r["picked"])]["right"] < 30 for r in rows),
+               "search_s_median": float(np.median([r["search_s"] for r in rows]))}
+    print(json.dumps(summary, indent=1))
+    out = {"machine": platform.platform(), "threads": torch.get_num_threads(), "kinds": args.kinds,
+           "seeds": args.seeds, "summary": summary, "rows": rows}
+    args.out.write_text(json.dumps(out, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
