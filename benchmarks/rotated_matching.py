@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from poseprobe_ros.bagio.reader import read_capture_bag  # noqa: E402
 from poseprobe_ros.core.config import PipelineConfig  # noqa: E402
 from poseprobe_ros.core.init.matching import Matcher  # noqa: E402
 from poseprobe_ros.synth.capture import CaptureConfig, make_capture  # noqa: E402
@@ -47,15 +48,25 @@ def sampson_px(F: np.ndarray, uv_a: np.ndarray, uv_b: np.ndarray) -> np.ndarray:
     return np.sqrt(num / (Fa[:, 0] ** 2 + Fa[:, 1] ** 2 + Fb[:, 0] ** 2 + Fb[:, 1] ** 2))
 
 
-def run_capture(kind: str, seed: int) -> list[dict]:
+def capture_views(kind: str, seed: int) -> tuple[str, list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]]:
+    """(name, [(rgb, mask, K, T_world_camera)]) of a fresh synthetic capture, rendered in memory."""
     cap = make_capture(CaptureConfig(seed=seed, probe_kind=kind, n_views=3, n_eval=0))
-    views, K = cap.train, cap.camera.K
+    return f"{kind}_{seed}", [(v.image.rgb, v.image.mask, cap.camera.K, v.T_world_camera) for v in cap.train]
+
+
+def bag_views(path: Path) -> tuple[str, list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]]:
+    """The same for a capture bag with ground truth (no lens distortion assumed: the Sampson test is on raw pixels)."""
+    bag = read_capture_bag(path)
+    return path.stem, [(f.rgb, f.mask, f.camera.K, bag.ground_truth.T_world_camera[f.stamp]) for f in bag.frames]
+
+
+def run_views(name: str, views) -> list[dict]:
     matcher = Matcher(PipelineConfig().matcher)
     rows = []
     for a, b in itertools.combinations(range(len(views)), 2):
-        va, vb = views[a], views[b]
-        F = fundamental(va.T_world_camera, vb.T_world_camera, K, K)
-        args = (a, va.image.rgb, va.image.mask, b, vb.image.rgb, vb.image.mask)
+        (rgb_a, mask_a, K_a, T_a), (rgb_b, mask_b, K_b, T_b) = views[a], views[b]
+        F = fundamental(T_a, T_b, K_a, K_b)
+        args = (a, rgb_a, mask_a, b, rgb_b, mask_b)
         per_turn = {}
         for k in range(4):
             m = matcher.match(*args, quarter_turns=(k,))
@@ -65,11 +76,11 @@ def run_capture(kind: str, seed: int) -> list[dict]:
         picked = matcher.best_quarter_turn(*args)
         search_s = time.perf_counter() - t0  # features cached by then: the search's own cost
         best = max(range(4), key=lambda k: per_turn[str(k)]["right"])
-        rows.append({"capture": f"{kind}_{seed}", "pair": [a, b], "per_turn": per_turn, "picked": picked,
+        rows.append({"capture": name, "pair": [a, b], "per_turn": per_turn, "picked": picked,
                      "most_right": best, "search_s": search_s})
         line = " ".join(f"{k * 90:3d}:{v['matches']:4d}/{v['right']:4d}" for k, v in
                         ((int(k), v) for k, v in per_turn.items()))
-        print(f"{kind}_{seed} {a}-{b}  {line}  picked {picked * 90:3d}, most right {best * 90:3d}", flush=True)
+        print(f"{name} {a}-{b}  {line}  picked {picked * 90:3d}, most right {best * 90:3d}", flush=True)
     return rows
 
 
@@ -77,11 +88,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--kinds", nargs="*", default=["box", "can", "toy"])
     ap.add_argument("--seeds", nargs="*", type=int, default=[101, 102, 103])
+    ap.add_argument("--bags", nargs="*", type=Path, default=[], help="capture bags with ground truth, as well")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results_rotated_matching.json")
     args = ap.parse_args(argv)
     torch.set_flush_denormal(True)
     print("capture pair  turn(deg):matches/right ...")
-    rows = [r for kind in args.kinds for seed in args.seeds for r in run_capture(kind, seed)]
+    sources = [capture_views(kind, seed) for kind in args.kinds for seed in args.seeds] + [bag_views(p) for p in args.bags]
+    rows = [r for name, views in sources for r in run_views(name, views)]
     at_zero = sum(r["per_turn"]["0"]["right"] for r in rows)
     picked = sum(r["per_turn"][str(r["picked"])]["right"] for r in rows)
     agree = sum(r["per_turn"][str(r["picked"])]["right"] == r["per_turn"][str(r["most_right"])]["right"] for r in rows)
@@ -92,7 +105,7 @@ def main(argv=None) -> int:
                "search_s_median": float(np.median([r["search_s"] for r in rows]))}
     print(json.dumps(summary, indent=1))
     out = {"machine": platform.platform(), "threads": torch.get_num_threads(), "kinds": args.kinds,
-           "seeds": args.seeds, "summary": summary, "rows": rows}
+           "seeds": args.seeds, "bags": [p.name for p in args.bags], "summary": summary, "rows": rows}
     args.out.write_text(json.dumps(out, indent=2) + "\n")
     return 0
 

@@ -53,10 +53,11 @@ class MatcherConfig:
     quarter or half turn away. (0,) switches the search off."""
     epipolar_px: float = 3.0
     """Fundamental-matrix RANSAC threshold (pixels) that scores each rotation's matches."""
-    search_long_side_px: int = 320
-    """Long side (pixels) of the probe crops (or whole images) the rotation search extracts its features on; 0:
-    the matching's own. ALIKED took 0.34 s per 320 px crop against 1.1 s at 640 px (2 threads), and the search
-    needs four extractions per image."""
+    search_long_side_px: int = 0
+    """0: every turn is matched at full size and the most epipolar-consistent set is kept. > 0: the turn is chosen
+    on images of this long side, then matched once at full size -- faster (ALIKED: 0.34 s per 320 px crop
+    against 1.1 s at 640 px) but measured less reliable: at 320 px the search missed DTU scan37's view pair 22-28
+    (352 right matches a quarter turn away, 0 unturned; `benchmarks/rotated_matching.py`)."""
 
 
 @dataclass
@@ -121,23 +122,18 @@ def unrotate_uv(uv: np.ndarray, quarter_turns: int, width: int, height: int) -> 
     return np.stack([v, height - 1 - u], axis=1)
 
 
+MIN_SUPPORT = 16
+"""Fewer epipolar-consistent matches than this score 0: eight points fit a fundamental matrix exactly, so a
+handful of wrong matches always 'agree' (on synth_box_3view's pair 0-2 ten wrong ones outscored seven)."""
+
+
 def epipolar_support(uv_a: np.ndarray, uv_b: np.ndarray, px: float) -> int:
-    """How many matches a fundamental-matrix RANSAC (px threshold) keeps; the raw count when too few to fit."""
-    if len(uv_a) < 8:
+    """How many matches a fundamental-matrix RANSAC (px threshold) keeps; 0 below MIN_SUPPORT."""
+    if len(uv_a) < MIN_SUPPORT:
         return 0
     F, inl = cv2.findFundamentalMat(uv_a.astype(np.float64), uv_b.astype(np.float64), cv2.FM_RANSAC, px, 0.999)
-    return 0 if F is None or inl is None else int(inl.sum())
-
-
-def _mutual_nearest(da, db) -> tuple[np.ndarray, np.ndarray]:
-    """Index pairs of mutual nearest neighbours between descriptor sets [Na,D] and [Nb,D] (torch or numpy)."""
-    da, db = torch.as_tensor(da, dtype=torch.float32), torch.as_tensor(db, dtype=torch.float32)
-    with torch.inference_mode():
-        sim = da @ db.T
-        ab, ba = sim.argmax(1), sim.argmax(0)
-        keep = ba[ab] == torch.arange(len(da), device=da.device)
-    ia = torch.nonzero(keep)[:, 0]
-    return ia.cpu().numpy(), ab[ia].cpu().numpy()
+    support = 0 if F is None or inl is None else int(inl.sum())
+    return support if support >= MIN_SUPPORT else 0
 
 
 def _inside(mask: np.ndarray, uv: np.ndarray) -> np.ndarray:
@@ -308,43 +304,53 @@ class Matcher:
         turns = tuple(self.config.quarter_turns if quarter_turns is None else quarter_turns) or (0,)
         if self.backend == "sift":
             turns = (0,)  # SIFT's orientation assignment makes it rotation invariant already
-        k = turns[0] % 4 if len(turns) == 1 else self.best_quarter_turn(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b,
-                                                                        region, turns)
-        fa, ia = self._selected(key_a, rgb_a, mask_a, region)
-        fb, ib = self._selected(*self._turned(key_b, rgb_b, mask_b, k), region)
+        if len(turns) == 1:
+            return self._match_turned(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, turns[0] % 4)
+        if self.config.search_long_side_px:
+            k = self.best_quarter_turn(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, turns)
+            return self._match_turned(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, k)
+        best, best_support = Matches.empty(), -1
+        for k in turns:  # full-size matching at every turn, the most epipolar-consistent set wins
+            m = self._match_turned(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, k % 4)
+            support = epipolar_support(m.uv_a, m.uv_b, self.config.epipolar_px)
+            if support > best_support:
+                best, best_support = m, support
+        return best
+
+    def _match_turned(self, key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region: str, k: int,
+                      long_side_px: int | None = None) -> Matches:
+        """Matches with image b turned by k quarter turns, uv_b mapped back into the unturned image
+        (`long_side_px`: on features extracted at that size, cached apart)."""
+        key_b, turned_rgb, turned_mask = self._turned(key_b, rgb_b, mask_b, k)
+        if long_side_px:
+            key_a, key_b = ("search", key_a), ("search", key_b)
+        fa, ia = self._selected(key_a, rgb_a, mask_a, region, long_side_px)
+        fb, ib = self._selected(key_b, turned_rgb, turned_mask, region, long_side_px)
         if len(ia) < 2 or len(ib) < 2:
             return Matches.empty()
-        if self.backend == "sift":
-            pa, pb, conf = self._match_sift(fa.desc[ia], fb.desc[ib])
-        elif self.backend == "aliked":
-            pa, pb, conf = self._match_lightglue(fa, ia, fb, ib)
-        else:
-            pa, pb, conf = self._match_lighterglue(fa, ia, fb, ib)
+        pa, pb, conf = self._pair(fa, ia, fb, ib)
         return Matches(fa.uv[ia[pa]], unrotate_uv(fb.uv[ib[pb]], k, mask_b.shape[1], mask_b.shape[0]), conf, k)
 
     def best_quarter_turn(self, key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region: str = "probe",
                           turns: tuple[int, ...] = (0, 1, 2, 3)) -> int:
-        """The quarter turn of image b under which the most mutual-nearest-neighbour descriptor matches agree with
-        one fundamental matrix (the first of `turns` on a tie).
-
-        Why descriptors and not the full matcher: at a wrong rotation the nearest neighbours are random and few
-        agree epipolarly, so the cheap test separates the rotations as well as LightGlue does, and the matcher then
-        runs once, at the winner."""
-        side = self.config.search_long_side_px or None
-        fa, ia = self._selected(("search", key_a), rgb_a, mask_a, region, side)
+        """The quarter turn of image b under which most of the matcher's matches agree with one fundamental matrix
+        (the first of `turns` on a tie), matched on images of `search_long_side_px` (the full size when 0)."""
         best_k, best_support = turns[0] % 4, -1
         for k in turns:
-            k %= 4
-            key, rgb, mask = self._turned(key_b, rgb_b, mask_b, k)
-            fb, ib = self._selected(("search", key), rgb, mask, region, side)
-            if len(ia) < 2 or len(ib) < 2:
-                continue
-            pa, pb = _mutual_nearest(fa.desc[ia], fb.desc[ib])
-            uv_b = unrotate_uv(fb.uv[ib[pb]], k, mask_b.shape[1], mask_b.shape[0])
-            support = epipolar_support(fa.uv[ia[pa]], uv_b, self.config.epipolar_px)
+            m = self._match_turned(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, k % 4,
+                                   self.config.search_long_side_px or None)
+            support = epipolar_support(m.uv_a, m.uv_b, self.config.epipolar_px)
             if support > best_support:
-                best_k, best_support = k, support
+                best_k, best_support = k % 4, support
         return best_k
+
+    def _pair(self, fa: _Features, ia: np.ndarray, fb: _Features, ib: np.ndarray):
+        """The backend's matches (indices into ia and ib, confidences) between the selected features."""
+        if self.backend == "sift":
+            return self._match_sift(fa.desc[ia], fb.desc[ib])
+        if self.backend == "aliked":
+            return self._match_lightglue(fa, ia, fb, ib)
+        return self._match_lighterglue(fa, ia, fb, ib)
 
     def _turned(self, key, rgb, mask, k: int):
         """(cache key, image, mask) of an image turned by k quarter turns (np.rot90)."""
