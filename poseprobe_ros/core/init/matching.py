@@ -45,14 +45,18 @@ class MatcherConfig:
     side has this many pixels: small probes get many more, better-localised keypoints."""
     crop_margin: float = 0.15
     """Margin around the mask's bounding box, as a fraction of its size."""
-    quarter_turns: tuple[int, ...] = (0, 1, 2, 3)
-    """In-plane rotations of image b tried, in quarter turns (np.rot90); the one with the most epipolar-consistent
-    matches wins. Why: neither ALIKED nor LightGlue is rotation invariant, and a probe seen from two sides of a
+    quarter_turns: tuple[int, ...] = (0, 1, 3, 2)
+    """In-plane rotations of image b tried in this order, in quarter turns (np.rot90); the one with the most
+    epipolar-consistent matches wins (or the first to reach `accept_support`). Why: neither ALIKED nor LightGlue is rotation invariant, and a probe seen from two sides of a
     table turns in the image by about the azimuth between the views. Measured on fresh synthetic scenes
     (`benchmarks/rotated_matching.py`): pairs with 1-55 probe matches unrotated gave 140-740 right ones a
     quarter or half turn away. (0,) switches the search off."""
     epipolar_px: float = 3.0
     """Fundamental-matrix RANSAC threshold (pixels) that scores each rotation's matches."""
+    accept_support: int = 200
+    """A turn whose matches reach this many epipolar-consistent ones is taken without trying the rest (0: try
+    all). Why 200: on the measured pairs every wrong set had at most 172 matches in all, while upright pairs
+    (DTU scan37: 595-773) pass at once, so most pairs pay for one matching instead of four."""
     search_long_side_px: int = 0
     """0: every turn is matched at full size and the most epipolar-consistent set is kept. > 0: the turn is chosen
     on images of this long side, then matched once at full size -- faster (ALIKED: 0.34 s per 320 px crop
@@ -310,11 +314,13 @@ class Matcher:
             k = self.best_quarter_turn(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, turns)
             return self._match_turned(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, k)
         best, best_support = Matches.empty(), -1
-        for k in turns:  # full-size matching at every turn, the most epipolar-consistent set wins
+        for k in turns:  # full-size matching at each turn, the most epipolar-consistent set wins
             m = self._match_turned(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, k % 4)
             support = epipolar_support(m.uv_a, m.uv_b, self.config.epipolar_px)
             if support > best_support:
                 best, best_support = m, support
+            if self.config.accept_support and support >= self.config.accept_support:
+                break
         return best
 
     def _match_turned(self, key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region: str, k: int,
@@ -342,6 +348,8 @@ class Matcher:
             support = epipolar_support(m.uv_a, m.uv_b, self.config.epipolar_px)
             if support > best_support:
                 best_k, best_support = k % 4, support
+            if self.config.accept_support and support >= self.config.accept_support:
+                break
         return best_k
 
     def _pair(self, fa: _Features, ia: np.ndarray, fb: _Features, ib: np.ndarray):
