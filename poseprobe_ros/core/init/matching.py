@@ -49,7 +49,7 @@ class MatcherConfig:
     """In-plane rotations of image b tried in this order, in quarter turns (np.rot90); the one with the most
     epipolar-consistent matches wins (or the first to reach `accept_support`). Why: neither ALIKED nor LightGlue is rotation invariant, and a probe seen from two sides of a
     table turns in the image by about the azimuth between the views. Measured on fresh synthetic scenes
-    (`benchmarks/rotated_matching.py`): pairs with 1-55 probe matches unrotated gave 140-740 right ones a
+    (`benchmarks/rotated_matching.py`): pairs with 1-55 probe matches unturned gave 140-900 right ones a
     quarter or half turn away. (0,) switches the search off."""
     epipolar_px: float = 3.0
     """Fundamental-matrix RANSAC threshold (pixels) that scores each rotation's matches."""
