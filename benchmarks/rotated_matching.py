@@ -1,6 +1,6 @@
 """Probe matches under in-plane rotation: for each view pair of fresh synthetic captures, LightGlue's matches at each
 quarter turn of image b, how many of them are right (ground-truth Sampson distance < 2 px), and the turn the
-matcher's cheap search (`Matcher.best_quarter_turn`: mutual nearest descriptors + fundamental RANSAC) picks.
+matcher's search (`Matcher.match`: the most matches agreeing with one fundamental matrix) picks.
 
 Usage:
     .venv/bin/python benchmarks/rotated_matching.py [--kinds box can toy] [--seeds 101 102 103] [--out benchmarks/results_rotated_matching.json]
@@ -28,24 +28,10 @@ import torch  # noqa: E402
 from poseprobe_ros.bagio.reader import read_capture_bag  # noqa: E402
 from poseprobe_ros.core.config import PipelineConfig  # noqa: E402
 from poseprobe_ros.core.init.matching import Matcher  # noqa: E402
+from poseprobe_ros.core.init.registration import sampson_px  # noqa: E402
 from poseprobe_ros.synth.capture import CaptureConfig, make_capture  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def fundamental(T_world_a: np.ndarray, T_world_b: np.ndarray, K_a: np.ndarray, K_b: np.ndarray) -> np.ndarray:
-    """F with x_b^T F x_a = 0 for cameras T_world_camera (OpenCV optical frames)."""
-    T = np.linalg.inv(T_world_b) @ T_world_a
-    R, t = T[:3, :3], T[:3, 3]
-    tx = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
-    return np.linalg.inv(K_b).T @ tx @ R @ np.linalg.inv(K_a)
-
-
-def sampson_px(F: np.ndarray, uv_a: np.ndarray, uv_b: np.ndarray) -> np.ndarray:
-    ha, hb = np.c_[uv_a, np.ones(len(uv_a))], np.c_[uv_b, np.ones(len(uv_b))]
-    Fa, Fb = ha @ F.T, hb @ F
-    num = np.sum(hb * Fa, axis=1) ** 2
-    return np.sqrt(num / (Fa[:, 0] ** 2 + Fa[:, 1] ** 2 + Fb[:, 0] ** 2 + Fb[:, 1] ** 2))
 
 
 def capture_views(kind: str, seed: int) -> tuple[str, list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]]:
@@ -65,16 +51,15 @@ def run_views(name: str, views) -> list[dict]:
     rows = []
     for a, b in itertools.combinations(range(len(views)), 2):
         (rgb_a, mask_a, K_a, T_a), (rgb_b, mask_b, K_b, T_b) = views[a], views[b]
-        F = fundamental(T_a, T_b, K_a, K_b)
         args = (a, rgb_a, mask_a, b, rgb_b, mask_b)
         per_turn = {}
         for k in range(4):
             m = matcher.match(*args, quarter_turns=(k,))
-            right = int((sampson_px(F, m.uv_a, m.uv_b) < 2.0).sum()) if len(m) else 0
+            right = int((sampson_px(T_a, K_a, T_b, K_b, m.uv_a, m.uv_b) < 2.0).sum()) if len(m) else 0
             per_turn[str(k)] = {"matches": len(m), "right": right}
         t0 = time.perf_counter()
-        picked = matcher.best_quarter_turn(*args)
-        search_s = time.perf_counter() - t0  # features cached by then: the search's own cost
+        picked = matcher.match(*args).quarter_turns
+        search_s = time.perf_counter() - t0  # features cached by then: the search's matching and scoring
         best = max(range(4), key=lambda k: per_turn[str(k)]["right"])
         rows.append({"capture": name, "pair": [a, b], "per_turn": per_turn, "picked": picked,
                      "most_right": best, "search_s": search_s})

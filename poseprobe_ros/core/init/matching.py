@@ -47,8 +47,8 @@ class MatcherConfig:
     """Margin around the mask's bounding box, as a fraction of its size."""
     quarter_turns: tuple[int, ...] = (0, 1, 3, 2)
     """In-plane rotations of image b tried in this order, in quarter turns (np.rot90); the one with the most
-    epipolar-consistent matches wins (or the first to reach `accept_support`). Why: neither ALIKED nor LightGlue is rotation invariant, and a probe seen from two sides of a
-    table turns in the image by about the azimuth between the views. Measured on fresh synthetic scenes
+    epipolar-consistent matches wins (or the first to reach `accept_support`). Why: neither ALIKED nor LightGlue
+    is rotation invariant, and a probe seen from two sides of a table turns in the image by about the azimuth between the views. Measured on fresh synthetic scenes
     (`benchmarks/rotated_matching.py`): pairs with 1-55 probe matches unturned gave 140-900 right ones a
     quarter or half turn away. (0,) switches the search off."""
     epipolar_px: float = 3.0
@@ -57,11 +57,6 @@ class MatcherConfig:
     """A turn whose matches reach this many epipolar-consistent ones is taken without trying the rest (0: try
     all). Why 200: on the measured pairs every wrong set had at most 172 matches in all, while upright pairs
     (DTU scan37: 595-773) pass at once, so most pairs pay for one matching instead of four."""
-    search_long_side_px: int = 0
-    """0: every turn is matched at full size and the most epipolar-consistent set is kept. > 0: the turn is chosen
-    on images of this long side, then matched once at full size -- faster (ALIKED: 0.34 s per 320 px crop
-    against 1.1 s at 640 px) but measured less reliable: at 320 px the search missed DTU scan37's view pair 22-28
-    (352 right matches a quarter turn away, 0 unturned; `benchmarks/rotated_matching.py`)."""
 
 
 @dataclass
@@ -131,7 +126,7 @@ MIN_SUPPORT = 16
 handful of wrong matches always 'agree' (on synth_box_3view's pair 0-2 ten wrong ones outscored seven)."""
 
 
-def epipolar_support(uv_a: np.ndarray, uv_b: np.ndarray, px: float) -> int:
+def fundamental_support(uv_a: np.ndarray, uv_b: np.ndarray, px: float) -> int:
     """How many matches a fundamental-matrix RANSAC (px threshold) keeps; 0 below MIN_SUPPORT."""
     if len(uv_a) < MIN_SUPPORT:
         return 0
@@ -223,29 +218,19 @@ class Matcher:
             self._aliked = (extractor, matcher, dev)
         return self._aliked
 
-    def features(self, key, rgb: np.ndarray, mask: np.ndarray, long_side_px: int | None = None) -> _Features:
-        """Cached features of one image (keypoints everywhere, flagged when inside the dilated mask).
-
-        long_side_px: extract on the probe crop (or, without `probe_crop_px`, the whole image) resized to this long
-        side instead of the config's; the caller keys such features apart (the rotation search's)."""
+    def features(self, key, rgb: np.ndarray, mask: np.ndarray) -> _Features:
+        """Cached features of one image (keypoints everywhere, flagged when inside the dilated mask)."""
         if key in self._cache:
             return self._cache[key]
         probe = _dilate(mask, self.config.mask_dilation_px)
         offset, scale = np.zeros(2), 1.0
-        r0, r1, c0, c1 = 0, mask.shape[0], 0, mask.shape[1]
-        crop_px = self.config.probe_crop_px
-        if crop_px > 0 and probe.any():
+        if self.config.probe_crop_px > 0 and probe.any():
             rows, cols = np.nonzero(probe)
             r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
             m = self.config.crop_margin * max(r1 - r0, c1 - c0)
             r0, c0 = int(max(0, r0 - m)), int(max(0, c0 - m))
             r1, c1 = int(min(mask.shape[0], r1 + m)), int(min(mask.shape[1], c1 + m))
-        else:
-            crop_px = 0
-        if long_side_px:
-            crop_px = long_side_px
-        if crop_px > 0:
-            scale = crop_px / max(r1 - r0, c1 - c0)
+            scale = self.config.probe_crop_px / max(r1 - r0, c1 - c0)
             crop = rgb[r0:r1, c0:c1]
             rgb = cv2.resize(crop, (max(1, round((c1 - c0) * scale)), max(1, round((r1 - r0) * scale))),
                              interpolation=cv2.INTER_CUBIC if scale > 1 else cv2.INTER_AREA)
@@ -285,8 +270,7 @@ class Matcher:
         if key is None:
             self._cache.clear()
             return
-        turned = [key] + [("rot90", k, key) for k in range(1, 4)]
-        for k in turned + [("search", t) for t in turned]:
+        for k in [key] + [("rot90", k, key) for k in range(1, 4)]:
             self._cache.pop(k, None)
 
     # -- matching -----------------------------------------------------------------------
@@ -301,7 +285,9 @@ class Matcher:
             quarter_turns: rotations of image b to try (default: the config's); e.g. (m.quarter_turns,) reuses the
                 rotation an earlier match of the same pair found.
         Returns:
-            Matches (possibly empty) at the rotation `best_quarter_turn` picks, uv_b in the unrotated image b.
+            Matches (possibly empty) of the turn with the most matches that agree with one fundamental matrix (the
+            first to reach `accept_support`, else the first on a tie), uv_b in the unturned image b and the turn in
+            `quarter_turns`.
         """
         if region not in ("probe", "scene"):
             raise ConfigError(f"region must be 'probe' or 'scene', got {region!r}")
@@ -310,47 +296,24 @@ class Matcher:
             turns = (0,)  # SIFT's orientation assignment makes it rotation invariant already
         if len(turns) == 1:
             return self._match_turned(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, turns[0] % 4)
-        if self.config.search_long_side_px:
-            k = self.best_quarter_turn(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, turns)
-            return self._match_turned(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, k)
         best, best_support = Matches.empty(), -1
         for k in turns:  # full-size matching at each turn, the most epipolar-consistent set wins
             m = self._match_turned(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, k % 4)
-            support = epipolar_support(m.uv_a, m.uv_b, self.config.epipolar_px)
+            support = fundamental_support(m.uv_a, m.uv_b, self.config.epipolar_px)
             if support > best_support:
                 best, best_support = m, support
             if self.config.accept_support and support >= self.config.accept_support:
                 break
         return best
 
-    def _match_turned(self, key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region: str, k: int,
-                      long_side_px: int | None = None) -> Matches:
-        """Matches with image b turned by k quarter turns, uv_b mapped back into the unturned image
-        (`long_side_px`: on features extracted at that size, cached apart)."""
-        key_b, turned_rgb, turned_mask = self._turned(key_b, rgb_b, mask_b, k)
-        if long_side_px:
-            key_a, key_b = ("search", key_a), ("search", key_b)
-        fa, ia = self._selected(key_a, rgb_a, mask_a, region, long_side_px)
-        fb, ib = self._selected(key_b, turned_rgb, turned_mask, region, long_side_px)
+    def _match_turned(self, key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region: str, k: int) -> Matches:
+        """Matches with image b turned by k quarter turns, uv_b mapped back into the unturned image."""
+        fa, ia = self._selected(key_a, rgb_a, mask_a, region)
+        fb, ib = self._selected(*self._turned(key_b, rgb_b, mask_b, k), region)
         if len(ia) < 2 or len(ib) < 2:
             return Matches.empty()
         pa, pb, conf = self._pair(fa, ia, fb, ib)
         return Matches(fa.uv[ia[pa]], unrotate_uv(fb.uv[ib[pb]], k, mask_b.shape[1], mask_b.shape[0]), conf, k)
-
-    def best_quarter_turn(self, key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region: str = "probe",
-                          turns: tuple[int, ...] = (0, 1, 2, 3)) -> int:
-        """The quarter turn of image b under which most of the matcher's matches agree with one fundamental matrix
-        (the first of `turns` on a tie), matched on images of `search_long_side_px` (the full size when 0)."""
-        best_k, best_support = turns[0] % 4, -1
-        for k in turns:
-            m = self._match_turned(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, k % 4,
-                                   self.config.search_long_side_px or None)
-            support = epipolar_support(m.uv_a, m.uv_b, self.config.epipolar_px)
-            if support > best_support:
-                best_k, best_support = k % 4, support
-            if self.config.accept_support and support >= self.config.accept_support:
-                break
-        return best_k
 
     def _pair(self, fa: _Features, ia: np.ndarray, fb: _Features, ib: np.ndarray):
         """The backend's matches (indices into ia and ib, confidences) between the selected features."""
@@ -366,9 +329,9 @@ class Matcher:
             return key, rgb, mask
         return ("rot90", k % 4, key), np.ascontiguousarray(np.rot90(rgb, k)), np.ascontiguousarray(np.rot90(mask, k))
 
-    def _selected(self, key, rgb, mask, region: str, long_side_px: int | None = None) -> tuple[_Features, np.ndarray]:
+    def _selected(self, key, rgb, mask, region: str) -> tuple[_Features, np.ndarray]:
         """An image's features and the indices of those the region keeps."""
-        f = self.features(key, rgb, mask, long_side_px)
+        f = self.features(key, rgb, mask)
         return f, np.nonzero(f.in_probe if region == "probe" else np.ones(len(f.uv), bool))[0]
 
     def _match_sift(self, da: np.ndarray, db: np.ndarray):
