@@ -1,5 +1,7 @@
-"""Nothing silently wrong: on the toy bag, whose probe matches of pairs 0-1 and 0-2 are wrong as a set
-(similar textures on the toy's parts, self-consistent), views are refused with a reason, not registered wrong."""
+"""Nothing silently wrong: on the toy bag, whose upright probe matches of pairs 0-1 and 0-2 are wrong as a set
+(similar textures on the toy's parts, self-consistent), views are refused with a reason, not registered wrong.
+The right set of pair 0-1 is a quarter turn away, but the poses it gives are 15-17 deg off (BENCHMARKS.md, "The toy
+bag's turns"): a change that registers them must make them right, not relax this test."""
 from __future__ import annotations
 
 from pathlib import Path
