@@ -63,6 +63,9 @@ class BundleAdjustConfig:
     whole-image matching pass per new pair before the next view's pose), not only in refine()."""
     scene_epipolar_px: float = 8.0
     """Full-image matches must agree with the current (probe-based) poses within this Sampson distance."""
+    scene_weight: float = 1.0
+    """Weight of a full-image match's residuals relative to a probe match's (both also weighted by their
+    confidence)."""
     min_parallax_deg: float = 1.0
     """Full-image matches whose rays meet at a smaller angle (at the start) are left out."""
     silhouette_weight: float = 1.0
@@ -158,7 +161,7 @@ class _Problem:
 
     def __init__(self, poses, Ks, pairs, keep, on_probe, radius, gauge, cfg, silhouettes=None):
         self.poses0, self.Ks, self.cfg = poses, Ks, cfg
-        self.pairs = [_Kept(p, kp, probe) for p, kp, probe in zip(pairs, keep, on_probe)]
+        self.pairs = [_Kept(p, kp, probe, 1.0 if probe else cfg.scene_weight) for p, kp, probe in zip(pairs, keep, on_probe)]
         self.radius = radius * cfg.ray_radius_scale
         self.gauge = gauge
         sil = silhouettes or {}
@@ -217,10 +220,10 @@ class _Problem:
 class _Kept:
     """The kept matches of one pair, with their residual weights."""
 
-    def __init__(self, pair: PairMatches, keep: np.ndarray, probe: bool) -> None:
+    def __init__(self, pair: PairMatches, keep: np.ndarray, probe: bool, weight: float = 1.0) -> None:
         self.pair, self.probe = pair, probe
         self.uv_i, self.uv_j = pair.uv_i[keep], pair.uv_j[keep]
-        self.w = np.sqrt(np.clip(pair.confidence[keep], 1e-3, None))
+        self.w = weight * np.sqrt(np.clip(pair.confidence[keep], 1e-3, None))
 
 
 def bundle_adjust(poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray], pairs: list[PairMatches], probe_radius: float,

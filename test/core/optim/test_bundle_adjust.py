@@ -111,3 +111,22 @@ def test_no_pairs_returns_the_start():
     poses = {0: np.eye(4), 1: look_at(np.array([0.4, 0.0, 0.1]))}
     res = bundle_adjust(poses, {0: K, 1: K}, [], 1.0)
     assert np.allclose(res.poses[1], poses[1]) and res.points == {}
+
+
+def test_scene_weight_scales_the_pull_of_the_full_image_matches():
+    """Full-image matches with a bias pull the poses in proportion to `scene_weight`; at 0 they do nothing."""
+    rng = np.random.default_rng(6)
+    gt, pairs = _scene(rng, noise_px=0.1)
+    _, scene = _scene(rng, noise_px=0.1)  # the same cameras, other points
+    scene = [PairMatches(p.i, p.j, p.uv_i, p.uv_j + np.array([1.5, 0.0]), p.confidence) for p in scene]
+    start = _perturbed(gt, rng, 1.0)
+    Ks = {k: K for k in gt}
+    probe_only = bundle_adjust(start, Ks, pairs, 1.0, BundleAdjustConfig(ray_weight=0.0))
+
+    def pull_deg(weight: float) -> float:
+        res = bundle_adjust(start, Ks, pairs, 1.0, BundleAdjustConfig(ray_weight=0.0, scene_weight=weight),
+                            scene_pairs=scene)
+        return max(rotation_angle_deg(res.poses[k][:3, :3], probe_only.poses[k][:3, :3]) for k in gt)
+
+    assert pull_deg(0.0) < 1e-3
+    assert 0.01 < pull_deg(0.3) < pull_deg(1.0)
