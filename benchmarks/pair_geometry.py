@@ -30,16 +30,13 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from poseprobe_ros.bagio.reader import read_capture_bag  # noqa: E402
+from poseprobe_ros.core.geometry.se3 import rotation_angle_deg  # noqa: E402
 from poseprobe_ros.core.config import PipelineConfig  # noqa: E402
 from poseprobe_ros.core.init.matching import Matcher, fundamental_support  # noqa: E402
 from poseprobe_ros.core.init.registration import sampson_px  # noqa: E402
 from run_header import run_header  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def rotation_deg(R: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
 
 
 def essential_rotation_error_deg(uv_a: np.ndarray, uv_b: np.ndarray, K: np.ndarray, R_true: np.ndarray) -> float | None:
@@ -50,7 +47,7 @@ def essential_rotation_error_deg(uv_a: np.ndarray, uv_b: np.ndarray, K: np.ndarr
     if E is None or E.shape != (3, 3):
         return None
     _, R, _, _ = cv2.recoverPose(E, uv_a, uv_b, K, mask=inl)
-    return rotation_deg(R.T @ R_true)
+    return rotation_angle_deg(R, R_true)
 
 
 def _deg(region: dict) -> str:
@@ -70,7 +67,7 @@ def pair_rows(path: Path) -> list[dict]:
         K_a, K_b = np.asarray(fa.camera.K, float), np.asarray(fb.camera.K, float)
         R_true = (np.linalg.inv(T_world[b]) @ T_world[a])[:3, :3]  # x_b = R x_a + t
         for k in range(4):
-            row = {"bag": path.name, "pair": [a, b], "turn_deg": 90 * k, "true_rotation_deg": rotation_deg(R_true)}
+            row = {"bag": path.name, "pair": [a, b], "turn_deg": 90 * k, "true_rotation_deg": rotation_angle_deg(np.eye(3), R_true)}
             # "scene": every match of the probe crops, background included; "full": of the whole images, as the
             # pipeline's final adjustment gets them
             for region, source in (("probe", matcher), ("scene", matcher), ("full", whole)):
@@ -91,7 +88,7 @@ def pair_rows(path: Path) -> list[dict]:
                                if K_a.tobytes() == K_b.tobytes() else None}
             rows.append(row)
             p, s, w = row["probe"], row["scene"], row["full"]
-            print(f"{path.stem} {a}-{b} ({rotation_deg(R_true):.0f} deg apart) {90 * k:3d} deg  probe {p['matches']:4d} right {p['right']:4d} F {p['fundamental_support']:4d}"
+            print(f"{path.stem} {a}-{b} ({row['true_rotation_deg']:.0f} deg apart) {90 * k:3d} deg  probe {p['matches']:4d} right {p['right']:4d} F {p['fundamental_support']:4d}"
                   f" H {p['homography_support']:4d} E-err {_deg(p):>6}  |  crops {s['matches']:4d} right {s['right']:4d}"
                   f" E-err {_deg(s):>6}  |  full {w['matches']:4d} right {w['right']:4d} E-err {_deg(w):>6}"
                   f"  right's median px: probe {p['right_median_px'] or 0:.2f} full {w['right_median_px'] or 0:.2f}", flush=True)

@@ -236,26 +236,25 @@ class PoseProbePipeline:
             self._adjusted_views = frozenset(reg)
         scene = self._scene_pairs(reg, poses, Ks) if with_scene else []
         t0 = time.perf_counter()
-        res = bundle_adjust(poses, Ks, self.pair_matches(), float(np.linalg.norm(self.half_extents)),
-                            self.config.bundle_adjust, scene_pairs=scene,
-                            silhouettes={k: self._views[k].silhouette for k in reg} if silhouettes else None)
+        probe_pairs, radius = self.pair_matches(), float(np.linalg.norm(self.half_extents))
+        outlines = {k: self._views[k].silhouette for k in reg} if silhouettes else None
+        res = bundle_adjust(poses, Ks, probe_pairs, radius, self.config.bundle_adjust, scene_pairs=scene,
+                            silhouettes=outlines)
         regate = self.config.bundle_adjust.scene_regate_px
         if scene and regate > 0:
             # the gate against the probe's poses is loose (they can be degrees off); against the adjusted poses
             # a tighter one drops the full-image matches that are wrong but were within it
-            scene = self._scene_pairs(reg, res.poses, Ks, max_px=regate)
-            res = bundle_adjust(res.poses, Ks, self.pair_matches(), float(np.linalg.norm(self.half_extents)),
-                                self.config.bundle_adjust, scene_pairs=scene,
-                                silhouettes={k: self._views[k].silhouette for k in reg} if silhouettes else None)
+            close = [sampson_px(res.poses[p.i], Ks[p.i], res.poses[p.j], Ks[p.j], p.uv_i, p.uv_j) < regate for p in scene]
+            scene = [PairMatches(p.i, p.j, p.uv_i[ok], p.uv_j[ok], p.confidence[ok]) for p, ok in zip(scene, close)]
+            res = bundle_adjust(res.poses, Ks, probe_pairs, radius, self.config.bundle_adjust, scene_pairs=scene,
+                                silhouettes=outlines)
         for k in reg:
             self._views[k].estimate.T_probe_camera = res.poses[k]
         self._structure = res.points
         self._tick("bundle_adjust", t0)
 
-    def _scene_pairs(self, reg: list[int], poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray],
-                     max_px: float | None = None) -> list[PairMatches]:
-        """Full-image matches between registered views that agree epipolarly with the current poses (within
-        max_px, default `bundle_adjust.scene_epipolar_px`)."""
+    def _scene_pairs(self, reg: list[int], poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray]) -> list[PairMatches]:
+        """Full-image matches between registered views that agree epipolarly with the current poses."""
         out = []
         for n, a in enumerate(reg):
             for b in reg[n + 1:]:
@@ -276,8 +275,7 @@ class PoseProbePipeline:
                     continue
                 # geometrically verified on their own (essential matrix), and roughly consistent with the
                 # probe's poses: repetitive scene textures produce self-consistent but wrong matches
-                gate = self.config.bundle_adjust.scene_epipolar_px if max_px is None else max_px
-                ok = sampson_px(poses[a], Ks[a], poses[b], Ks[b], m.uv_a, m.uv_b) < gate
+                ok = sampson_px(poses[a], Ks[a], poses[b], Ks[b], m.uv_a, m.uv_b) < self.config.bundle_adjust.scene_epipolar_px
                 ok &= essential_inliers(m.uv_a, Ks[a], m.uv_b, Ks[b])
                 out.append(PairMatches(a, b, m.uv_a[ok], m.uv_b[ok], m.confidence[ok]))
         return out
