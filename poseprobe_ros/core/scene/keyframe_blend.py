@@ -23,7 +23,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..geometry.camera import camera_rays
+from ..geometry.camera import camera_rays, project
 from ..types import CameraIntrinsics
 from .branch import SceneBranch
 
@@ -71,16 +71,13 @@ def blend_colours(points: torch.Tensor, view_dirs: torch.Tensor, keyframes: list
     colour_sum = torch.zeros_like(points)
     weight_sum = torch.zeros(len(points), device=points.device)
     for kf in keyframes:
-        R, t = kf.T[:3, :3], kf.T[:3, 3]
-        p_cam = (points - t) @ R  # [N,3] in the keyframe's camera
-        z = p_cam[:, 2]
-        uv = (p_cam @ kf.K.T)[:, :2] / z.clamp_min(1e-6)[:, None]
+        uv, z = project(points, kf.T, kf.K)  # pixels [N,2], camera z [N]
         _, h, w = kf.rgb.shape
         inside = (z > 1e-6) & (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
         # Nearest, not bilinear: across a depth edge an interpolated depth matches neither surface.
         seen = _sample(kf.depth, uv, "nearest")[0]
         visible = inside & ((seen - z).abs() <= config.depth_tolerance * z)
-        ray = points - t
+        ray = points - kf.T[:3, 3]
         cos = (ray * view_dirs).sum(-1) / ray.norm(dim=-1).clamp_min(1e-9)
         angle_deg = torch.rad2deg(torch.arccos(cos.clamp(-1.0, 1.0)))
         weight = visible.float() / (angle_deg + 1.0) ** config.angle_power
