@@ -20,6 +20,9 @@ from poseprobe_ros.synth.primitives import Box, Cylinder, Material, Primitive, S
 from poseprobe_ros.synth.render import SceneGeometry
 
 PROBE_KINDS = ("box", "can", "toy")
+PROBE_TEXTURES = ("rich", "plain")
+TABLE_TEXTURES = ("wood", "tablecloth", "tiles")
+WALL_STYLES = ("mixed", "shelves")
 
 
 @dataclass
@@ -34,12 +37,22 @@ class SceneConfig:
     """Side length of the square textures (probe faces, distractors, room tiles)."""
     world_offset_m: tuple[float, float] = (0.3, 1.0)
     """Range of the distance between the world origin and the scene origin."""
+    probe_texture: str = "rich"
+    """"rich" (a photo per face) or "plain" (painted faces, one small logo: few matches)."""
+    table_texture: str = "wood"
+    """"wood", "tablecloth" (a repeated check) or "tiles"."""
+    wall_style: str = "mixed"
+    """"mixed" (brick, grass, noise, tiles) or "shelves" (rows of identical boxes)."""
 
     def __post_init__(self) -> None:
         if self.probe_kind not in PROBE_KINDS:
             raise ConfigError(f"probe_kind must be one of {PROBE_KINDS}, got {self.probe_kind!r}")
         if not 0 <= self.n_distractors[0] <= self.n_distractors[1]:
             raise ConfigError(f"n_distractors must be a range lo <= hi, got {self.n_distractors}")
+        for name, allowed in (("probe_texture", PROBE_TEXTURES), ("table_texture", TABLE_TEXTURES),
+                              ("wall_style", WALL_STYLES)):
+            if getattr(self, name) not in allowed:
+                raise ConfigError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
 
 
 @dataclass
@@ -100,29 +113,35 @@ def _rot_z(deg: float) -> np.ndarray:
     return Rotation.from_euler("z", deg, degrees=True).as_matrix()
 
 
-def _probe_material(rng: np.random.Generator, size: int, n_faces: int) -> Material:
+def _probe_material(rng: np.random.Generator, size: int, n_faces: int, plain: bool = False) -> Material:
+    if plain:  # painted faces, a small logo on one of them
+        colour, logo = rng.uniform(0.3, 0.9, 3), int(rng.integers(n_faces))
+        return Material(tuple(tx.plain_face(rng, size, colour, logo=k == logo) for k in range(n_faces)))
     # a different photo on each face where possible, so that faces are told apart by matching
     order = [str(n) for n in rng.permutation(tx.PROBE_PHOTOS)]
     return Material(tuple(tx.random_surface(rng, size, names=(order[k % len(order)],)) for k in range(n_faces)))
 
 
-def _cylinder_material(rng: np.random.Generator, size: int, radius: float, half_height: float) -> Material:
+def _cylinder_material(rng: np.random.Generator, size: int, radius: float, half_height: float,
+                       plain: bool = False) -> Material:
     """Side: a strip of photo crops about as wide (per crop) as the cylinder is tall; caps: photos."""
+    if plain:
+        return _probe_material(rng, size, 3, plain=True)
     n = int(np.clip(np.round(2 * np.pi * radius / (2 * half_height)), 3, 6))
     side = tx.label_strip(rng, size // 2, n)
     caps = _probe_material(rng, size, 2).textures
     return Material((side, *caps))
 
 
-def _toy_parts(rng: np.random.Generator, size: int) -> list[Primitive]:
+def _toy_parts(rng: np.random.Generator, size: int, plain: bool = False) -> list[Primitive]:
     """2-4 primitives that touch or interpenetrate, in a toy frame with the base on z = 0."""
     bw, bd, bh = rng.uniform(0.06, 0.13), rng.uniform(0.05, 0.11), rng.uniform(0.04, 0.09)
     parts: list[Primitive] = []
     if rng.random() < 0.6:
-        parts.append(Box(_T(t=(0, 0, bh / 2)), _probe_material(rng, size, 6), "toy_base", half=np.array([bw, bd, bh]) / 2))
+        parts.append(Box(_T(t=(0, 0, bh / 2)), _probe_material(rng, size, 6, plain), "toy_base", half=np.array([bw, bd, bh]) / 2))
     else:
         r = min(bw, bd) / 2
-        parts.append(Cylinder(_T(t=(0, 0, bh / 2)), _cylinder_material(rng, size, r, bh / 2), "toy_base", radius=r, half_height=bh / 2))
+        parts.append(Cylinder(_T(t=(0, 0, bh / 2)), _cylinder_material(rng, size, r, bh / 2, plain), "toy_base", radius=r, half_height=bh / 2))
         bw = bd = 2 * r
     n_parts = int(rng.integers(2, 5))
     # second part sits on top of the base
@@ -130,15 +149,15 @@ def _toy_parts(rng: np.random.Generator, size: int) -> list[Primitive]:
     ox, oy = rng.uniform(-0.2, 0.2) * bw, rng.uniform(-0.2, 0.2) * bd
     if kind == "sphere":
         r = rng.uniform(0.45, 0.7) * min(bw, bd) / 2 + 0.01
-        parts.append(Sphere(_T(t=(ox, oy, bh + 0.8 * r)), _probe_material(rng, size, 1), "toy_head", radius=r))
+        parts.append(Sphere(_T(t=(ox, oy, bh + 0.8 * r)), _probe_material(rng, size, 1, plain), "toy_head", radius=r))
         top = bh + 1.8 * r
     elif kind == "box":
         h = np.array([rng.uniform(0.4, 0.8) * bw, rng.uniform(0.4, 0.8) * bd, rng.uniform(0.03, 0.07)]) / 2
-        parts.append(Box(_T(_rot_z(rng.uniform(0, 90)), (ox, oy, bh + h[2])), _probe_material(rng, size, 6), "toy_head", half=h))
+        parts.append(Box(_T(_rot_z(rng.uniform(0, 90)), (ox, oy, bh + h[2])), _probe_material(rng, size, 6, plain), "toy_head", half=h))
         top = bh + 2 * h[2]
     else:
         r, hh = rng.uniform(0.3, 0.45) * min(bw, bd), rng.uniform(0.02, 0.04)
-        parts.append(Cylinder(_T(t=(ox, oy, bh + hh)), _cylinder_material(rng, size, r, hh), "toy_head", radius=r, half_height=hh))
+        parts.append(Cylinder(_T(t=(ox, oy, bh + hh)), _cylinder_material(rng, size, r, hh, plain), "toy_head", radius=r, half_height=hh))
         top = bh + 2 * hh
     # further parts: horizontal arms out of the base's sides, or a knob on top
     for k in range(n_parts - 2):
@@ -148,11 +167,11 @@ def _toy_parts(rng: np.random.Generator, size: int) -> list[Primitive]:
             R_arm = Rotation.from_euler("y", 90, degrees=True).as_matrix()  # cylinder z -> toy x
             x = side * (bw / 2 + L / 2 - 0.01)
             z = max(bh * rng.uniform(0.4, 0.7), r + 0.005)  # keep the arm above the table
-            parts.append(Cylinder(_T(R_arm, (x, 0.0, z)), _probe_material(rng, size, 3),
+            parts.append(Cylinder(_T(R_arm, (x, 0.0, z)), _probe_material(rng, size, 3, plain),
                                   f"toy_arm{k}", radius=r, half_height=L / 2))
         else:
             r = rng.uniform(0.012, 0.022)
-            parts.append(Sphere(_T(t=(ox, oy, top + 0.7 * r)), _probe_material(rng, size, 1), f"toy_knob{k}", radius=r))
+            parts.append(Sphere(_T(t=(ox, oy, top + 0.7 * r)), _probe_material(rng, size, 1, plain), f"toy_knob{k}", radius=r))
     return parts
 
 
@@ -162,15 +181,15 @@ def _bbox(parts: list[Primitive]) -> tuple[np.ndarray, np.ndarray]:
     return pts.min(axis=0), pts.max(axis=0)
 
 
-def _make_probe(rng: np.random.Generator, kind: str, size: int) -> tuple[list[Primitive], np.ndarray]:
+def _make_probe(rng: np.random.Generator, kind: str, size: int, plain: bool = False) -> tuple[list[Primitive], np.ndarray]:
     """Probe primitives in the probe frame (origin at the bounding-box centre) and the box size [3]."""
     if kind == "box":
         half = np.array([rng.uniform(0.05, 0.16), rng.uniform(0.05, 0.16), rng.uniform(0.07, 0.24)]) / 2
-        return [Box(_T(), _probe_material(rng, size, 6), "probe", half=half)], 2 * half
+        return [Box(_T(), _probe_material(rng, size, 6, plain), "probe", half=half)], 2 * half
     if kind == "can":
         r, hh = rng.uniform(0.03, 0.06), rng.uniform(0.05, 0.11)
-        return [Cylinder(_T(), _cylinder_material(rng, size, r, hh), "probe", radius=r, half_height=hh)], np.array([2 * r, 2 * r, 2 * hh])
-    parts = _toy_parts(rng, size)
+        return [Cylinder(_T(), _cylinder_material(rng, size, r, hh, plain), "probe", radius=r, half_height=hh)], np.array([2 * r, 2 * r, 2 * hh])
+    parts = _toy_parts(rng, size, plain)
     lo, hi = _bbox(parts)
     centre = (lo + hi) / 2
     for p in parts:
@@ -213,7 +232,8 @@ def build_scene(seed: int, config: SceneConfig | None = None) -> Scene:
     table_h = rng.uniform(0.72, 0.78)
     half_room = np.array([rng.uniform(1.6, 2.4), rng.uniform(1.6, 2.4), 1.3])
     room_centre = (rng.uniform(-0.4, 0.4), rng.uniform(-0.4, 0.4), -table_h + half_room[2])
-    walls = [tx.wall_texture(rng, size) for _ in range(4)]
+    wall = tx.shelves if config.wall_style == "shelves" else tx.wall_texture
+    walls = [wall(rng, size) for _ in range(4)]
     floor = tx.wood(rng, size) if rng.random() < 0.3 else tx.tiles(rng, size)
     ceiling = np.clip(0.6 + 0.4 * tx.palette_noise(rng, size), 0, 1)
     objects.append(Box(_T(t=room_centre), Material((*walls, ceiling, floor), tile_m=1.0), "room", inside=True, half=half_room))
@@ -221,7 +241,8 @@ def build_scene(seed: int, config: SceneConfig | None = None) -> Scene:
 
     # table: a slab with its top at z = 0, on four legs
     top_half = np.array([rng.uniform(0.45, 0.65), rng.uniform(0.35, 0.5), 0.018])
-    table_mat = Material((tx.wood(rng, size),), tile_m=rng.uniform(0.35, 0.6))
+    table = {"wood": tx.wood, "tablecloth": tx.tablecloth, "tiles": tx.tiles}[config.table_texture]
+    table_mat = Material((table(rng, size),), tile_m=rng.uniform(0.35, 0.6))
     objects.append(Box(_T(t=(0, 0, -top_half[2])), table_mat, "table_top", half=top_half))
     leg_mat = Material((tx.palette_noise(rng, size),), tile_m=0.3)
     leg_h = table_h - 2 * top_half[2]
@@ -231,7 +252,7 @@ def build_scene(seed: int, config: SceneConfig | None = None) -> Scene:
             objects.append(Box(_T(t=(*xy, -table_h + leg_h / 2)), leg_mat, "table_leg", half=np.array([0.025, 0.025, leg_h / 2])))
 
     # probe: standing on the table near its centre, random yaw
-    parts, probe_size = _make_probe(rng, config.probe_kind, size)
+    parts, probe_size = _make_probe(rng, config.probe_kind, size, config.probe_texture == "plain")
     probe_xy = rng.uniform(-0.08, 0.08, 2)
     T_scene_probe = _T(_rot_z(rng.uniform(0, 360)), (probe_xy[0], probe_xy[1], probe_size[2] / 2))
     probe_ids = []

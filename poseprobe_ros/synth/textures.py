@@ -140,3 +140,44 @@ def wall_texture(rng: np.random.Generator, size: int) -> np.ndarray:
     if kind == 3:
         return palette_noise(rng, size)
     return tiles(rng, size)
+
+
+def plain_face(rng: np.random.Generator, size: int, colour: np.ndarray, logo: bool = False) -> np.ndarray:
+    """A nearly uniform painted face (faint noise only); with `logo`, one small photo patch near its centre:
+    the low-texture probe that leaves a matcher a few tens of points."""
+    img = np.ones((size, size, 3), np.float32) * np.asarray(colour, np.float32)[None, None, :]
+    img *= (0.97 + 0.06 * fractal_noise(rng, size, 3, 4))[:, :, None]
+    if logo:
+        side = max(8, int(size * rng.uniform(0.15, 0.25)))
+        y0, x0 = (int(rng.integers(size // 3, 2 * size // 3 - side // 2)) for _ in range(2))
+        img[y0:y0 + side, x0:x0 + side] = photo_crop(rng, side, PROBE_PHOTOS)
+    return np.clip(img, 0, 1).astype(np.float32)
+
+
+def tablecloth(rng: np.random.Generator, size: int) -> np.ndarray:
+    """A gingham tablecloth: one two-colour check repeated across the texture (repetitive on purpose)."""
+    k = int(rng.integers(6, 14))
+    a, b = rng.uniform(0.2, 0.95, 3), rng.uniform(0.7, 1.0, 3)
+    yy, xx = np.mgrid[0:size, 0:size] * (2 * k) // size
+    band_x, band_y = (xx % 2 == 0), (yy % 2 == 0)
+    mix = (band_x.astype(np.float32) + band_y.astype(np.float32)) / 2
+    img = b[None, None, :] * (1 - mix[:, :, None]) + a[None, None, :] * mix[:, :, None]
+    return np.clip(img * (0.95 + 0.1 * fractal_noise(rng, size, 3, 16))[:, :, None], 0, 1).astype(np.float32)
+
+
+def shelves(rng: np.random.Generator, size: int) -> np.ndarray:
+    """A wall of shelves holding rows of identical boxes: the same small pattern many times over."""
+    rows, per_row = int(rng.integers(3, 6)), int(rng.integers(5, 10))
+    box = photo_crop(rng, 64, PHOTOS)
+    wood_colour = rng.uniform(0.3, 0.6, 3).astype(np.float32)
+    img = np.ones((size, size, 3), np.float32) * wood_colour[None, None, :]
+    row_h, col_w = size // rows, size // per_row
+    bh, bw = int(row_h * 0.75), int(col_w * 0.8)
+    patch = _resize(box, max(bh, bw))[:bh, :bw]
+    for r in range(rows):
+        y1 = (r + 1) * row_h - int(row_h * 0.08)
+        for c in range(per_row):
+            x0 = c * col_w + (col_w - bw) // 2
+            img[y1 - bh:y1, x0:x0 + bw] = patch
+        img[y1:y1 + max(2, row_h // 12)] = wood_colour * 0.5
+    return img

@@ -47,6 +47,8 @@ class ViewConfig:
     """Smallest fraction of the probe silhouette that distractors may leave visible."""
     distortion: bool = False
     """Give the camera a random non-zero plumb_bob distortion (the images are distorted)."""
+    k1_range: tuple[float, float] = (-0.12, 0.08)
+    """Range of the radial coefficient k1 when `distortion` is on."""
     surface_samples: int = 1500
     """Probe surface points used to check that the probe lies inside the image."""
 
@@ -83,7 +85,7 @@ def sample_intrinsics(rng: np.random.Generator, config: ViewConfig) -> CameraInt
     K = np.array([[fx, 0, cx], [0, fx, cy], [0, 0, 1.0]])
     D = np.zeros(5)
     if config.distortion:
-        D = np.array([rng.uniform(-0.12, 0.08), rng.uniform(-0.03, 0.03), rng.uniform(-1e-3, 1e-3),
+        D = np.array([rng.uniform(*config.k1_range), rng.uniform(-0.03, 0.03), rng.uniform(-1e-3, 1e-3),
                       rng.uniform(-1e-3, 1e-3), 0.0])
     return CameraIntrinsics(K=K, width=config.width, height=config.height, D=D, distortion_model="plumb_bob")
 
