@@ -40,6 +40,7 @@ class CaptureSpec:
     n_eval: int = 2
     eval_info: bool = True
     compression: str = "zstd"
+    chunk_size: int = 1024 * 1024
     directory: bool = False
     topics: CaptureTopics = field(default_factory=CaptureTopics)
     seed: int = 0
@@ -105,7 +106,7 @@ def write_capture_bag(path: Path, spec: CaptureSpec, skip: tuple[str, ...] = ())
         if spec.eval_info:
             items.append((t.eval_camera_info, "sensor_msgs/msg/CameraInfo", camera_info_from_intrinsics(camera, stamp, "camera_optical_frame"), stamp))
     order = rng.permutation(len(items)) if spec.shuffle else np.arange(len(items))
-    with BagWriter(path, compression=spec.compression, directory=spec.directory) as bag:
+    with BagWriter(path, compression=spec.compression, chunk_size=spec.chunk_size, directory=spec.directory) as bag:
         for k, idx in enumerate(order):
             topic, msgtype, msg, stamp = items[idx]
             if topic in skip:

@@ -203,7 +203,7 @@ def test_truncated_to_nothing_raises(tmp_path):
     write_frames(tmp_path / "b.mcap")
     full = (tmp_path / "b.mcap").read_bytes()
     (tmp_path / "t.mcap").write_bytes(full[:40])
-    one_line_error(tmp_path / "t.mcap", ["truncated", IMG])
+    one_line_error(tmp_path / "t.mcap", ["unreadable, no message could be read", "truncated"])
 
 
 def test_corrupt_chunk_is_reported(tmp_path):
