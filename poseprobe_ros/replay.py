@@ -106,8 +106,12 @@ def replay(bag_path: str | os.PathLike, out_dir: str | os.PathLike, options: Rep
     decode = message_decoder(raw)
     inputs = [m for m in raw.messages if m.topic in (topics.image, topics.probe_mask, topics.camera_info)]
     n_images = sum(1 for m in inputs if m.topic == topics.image)
+    damage = raw.damage_report()
     if n_images == 0:
-        raise BagError(f"{bag_path}: no messages on {topics.image} (expected sensor_msgs/msg/Image training views)")
+        lost = f"; the file is damaged: {'; '.join(raw.damage)}" if damage else ""
+        raise BagError(f"{bag_path}: no messages on {topics.image} (expected sensor_msgs/msg/Image training views){lost}")
+    if damage is not None:
+        print("\n".join(damage.lines()), file=sys.stderr, flush=True)
     mode = _choose_mode(options, n_images)
     config = SessionConfig(
         keyframe_mode=mode,
@@ -158,6 +162,8 @@ def replay(bag_path: str | os.PathLike, out_dir: str | os.PathLike, options: Rep
             ground_truth = read_capture_bag(bag_path, topics).ground_truth  # only now, only for evaluation
             # With a scene stage to follow, renders/ come from it: the probe renders would be thrown away.
             session.request_save(out, ground_truth=ground_truth, renders=options.scene_budget_s <= 0).result()
+            if damage is not None:
+                _add_damage_section(out, damage, topics)
             keyframes = session.registered_keyframes()
             use_probe = options.scene_budget_s > 0 and options.scene_probe_depth
             probe_depths = session.probe_depth_maps(keyframes, options.scene_downscale) if use_probe else None
@@ -184,6 +190,14 @@ def _scene_stage(out: Path, keyframes, ground_truth, options: ReplayOptions, pro
                                  ground_truth=ground_truth, log=lines.append, probe_depths=probe_depths, joint=joint)
     metrics["log"] = lines
     add_metrics_section(out / "metrics.json", "scene", metrics, stage_s=metrics["wall_s"])
+
+
+def _add_damage_section(out: Path, damage, topics: CaptureTopics) -> None:
+    """metrics.json gains "bag_damage": what the damaged bag lost, and how many views it was meant to hold."""
+    from poseprobe_ros.results import add_metrics_section
+
+    add_metrics_section(out / "metrics.json", "bag_damage",
+                        {**damage.to_dict(), "views_expected": damage.expected_count(topics.image)})
 
 
 def _input_error(problem: InputProblem) -> PoseProbeError:
@@ -272,7 +286,14 @@ def print_summary(out: Path) -> None:
     import json
 
     metrics = json.loads((out / "metrics.json").read_text())
-    print(f"{metrics.get('n_registered', '?')} of {metrics.get('n_views', '?')} views registered")
+    registered, n_views, damage = metrics.get("n_registered", "?"), metrics.get("n_views", "?"), metrics.get("bag_damage")
+    if damage is None:
+        print(f"{registered} of {n_views} views registered")
+    elif damage.get("views_expected") is None:
+        print(f"{registered} of {n_views} views registered; the bag is damaged and how many views it held is unknown")
+    else:
+        expected = damage["views_expected"]
+        print(f"{registered} of {expected} views registered ({n_views} read from the damaged bag)")
     for view in metrics.get("views", []):
         print(f"  {view.get('stamp', '?')}: {view.get('reason', '')}")
     errors = metrics.get("pose_errors") or {}

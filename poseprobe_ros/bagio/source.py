@@ -89,9 +89,10 @@ class BagDamage:
         d = self.to_dict()
         total = d["chunks"]["total"]
         out = ["damaged bag: " + note for note in self.notes]
-        of = f"of {total} chunks" if total is not None else "chunks (how many the bag held is unknown)"
+        of = f" of {total}" if total is not None else ""
+        unknown = "" if total is not None else " (how many the bag held is unknown)"
         missing = f", at least {self.bytes_missing} missing (cut off)" if self.bytes_missing else ""
-        out.append(f"  {of}: {self.chunks_unreadable} unreadable, {self.chunks_partial} partly read; "
+        out.append(f"  chunks: {self.chunks_unreadable}{of} unreadable, {self.chunks_partial} partly read{unknown}; "
                    f"bytes: {self.bytes_unreadable} unreadable{missing}")
         out.append(f"  {'topic':30s} {'read':>6s} {'expected':>9s} {'lost':>6s}")
         for t, c in d["topics"].items():

@@ -1,6 +1,7 @@
 """Damaged bags: what can be read is read, and the damage report says what was lost, per topic and chunk."""
 from __future__ import annotations
 
+import json
 import os
 import random
 import subprocess
@@ -16,6 +17,7 @@ from capture_bag_factory import CaptureSpec, write_capture_bag
 from shared_paths import REPO, SHARED_BAGS
 from poseprobe_ros.bagio import read_capture_bag, read_raw_bag
 from poseprobe_ros.core.errors import BagError
+from poseprobe_ros.replay import print_summary
 
 BOX = SHARED_BAGS / "synth_box_3view.mcap"
 if not BOX.exists():
@@ -184,3 +186,15 @@ def test_replay_of_unreadable_bag_exits_with_one_line(tmp_path):
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "unreadable" in lines[0] and "Traceback" not in done.stderr
+
+
+@pytest.mark.parametrize("views_expected,line", [
+    (3, "2 of 3 views registered (2 read from the damaged bag)"),
+    (None, "2 of 2 views registered; the bag is damaged and how many views it held is unknown"),
+])
+def test_summary_counts_views_the_bag_was_meant_to_hold(tmp_path, capsys, views_expected, line):
+    metrics = {"n_views": 2, "n_registered": 2, "views": [], "bag_damage": {"views_expected": views_expected}}
+    (tmp_path / "metrics.json").write_text(json.dumps(metrics))
+    (tmp_path / "poses_tum.txt").write_text("")
+    print_summary(tmp_path)
+    assert capsys.readouterr().out.splitlines()[0] == line
