@@ -96,8 +96,8 @@ class BagDamage:
                    f"bytes: {self.bytes_unreadable} unreadable{missing}")
         out.append(f"  {'topic':30s} {'read':>6s} {'expected':>9s} {'lost':>6s}")
         for t, c in d["topics"].items():
-            unknown = "?" if c["expected"] is None else ""
-            out.append(f"  {t:30s} {c['read']:6d} {unknown or c['expected']:>9} {unknown or c['lost']:>6}")
+            q = "?" if c["expected"] is None else ""
+            out.append(f"  {t:30s} {c['read']:6d} {q or c['expected']:>9} {q or c['lost']:>6}")
         if not self.expected_known:
             out.append("  (no statistics survive: how many messages the lost part held, and on which topics, is unknown)")
         return out
@@ -160,7 +160,7 @@ def bag_files(path: str | os.PathLike) -> list[Path]:
 
 # MCAP record opcodes (MCAP specification, "Records").
 _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x02, 0x03, 0x04, 0x05, 0x06
-_OP_CHUNK_INDEX, _OP_STATISTICS, _OP_DATA_END = 0x08, 0x0B, 0x0F
+_OP_CHUNK_INDEX, _OP_STATISTICS = 0x08, 0x0B
 _COMPRESSIONS = ("", "zstd", "lz4")
 _FOOTER_SIZE = 9 + 20  # opcode, length, summary_start, summary_offset_start, summary_crc
 # Largest block of each codec: after a decode error, the block before it may hold undetected garbage.
@@ -246,7 +246,8 @@ def _chunk_header(buf: memoryview, pos: int, cut_file: bool) -> _ChunkHeader | N
         return None
     if begin + n > len(buf) and not cut_file:
         return None
-    return _ChunkHeader(start_ns, end_ns, size, crc, compression, buf[begin : begin + n], begin + n, max(0, begin + n - len(buf)))
+    missing = max(0, begin + n - len(buf))
+    return _ChunkHeader(start_ns, end_ns, size, crc, compression, buf[begin : begin + n], begin + n, missing)
 
 
 def _inflate(compression: str, data: memoryview, size: int) -> tuple[bytes, str | None]:

@@ -147,9 +147,10 @@ def test_chunk_failing_its_crc_costs_that_chunk(tmp_path):
     assert any(f"chunk at byte {chunk.chunk_start_offset}" in n and "fails its CRC" in n for n in report.notes)
 
 
-def test_garbage_over_first_chunk_header_resynchronises(tmp_path):
+@pytest.mark.parametrize("compression", ["zstd", "lz4"])
+def test_garbage_over_first_chunk_header_resynchronises(tmp_path, compression):
     # the first chunk also holds the Schema and Channel records: the summary's copies stand in for them
-    src = small_chunked_bag(tmp_path, "zstd")
+    src = small_chunked_bag(tmp_path, compression)
     clean, chunks = clean_messages(src), chunk_indexes(src)
     chunk = chunks[0]
 
@@ -168,6 +169,20 @@ def test_garbage_over_first_chunk_header_resynchronises(tmp_path):
 
 def test_intact_bag_has_no_damage_report(tmp_path):
     assert read_raw_bag(small_chunked_bag(tmp_path, "zstd")).damage_report() is None
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4"])
+def test_cut_inside_a_chunk_keeps_earlier_chunks(tmp_path, compression):
+    src = small_chunked_bag(tmp_path, compression)
+    clean, chunks = clean_messages(src), chunk_indexes(src)
+    chunk = chunks[-2]
+    bag = read_raw_bag(damaged_copy(tmp_path, src, lambda d: d[: chunk.chunk_start_offset + chunk.chunk_length // 2]))
+    check_read_subset(bag, clean)
+    before = {(t, lt) for t, lt, _ in clean if lt < chunk.message_start_time}
+    assert before <= {(m.topic, m.log_time_ns) for m in bag.messages}
+    report = bag.damage_report()
+    assert report.bytes_missing > 0 and report.chunks_partial + report.chunks_unreadable == 1
+    assert any(f"file ends inside chunk at byte {chunk.chunk_start_offset}" in n for n in report.notes)
 
 
 def test_nothing_readable_is_one_line(tmp_path):
