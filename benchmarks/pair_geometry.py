@@ -33,7 +33,7 @@ from poseprobe_ros.bagio.reader import read_capture_bag  # noqa: E402
 from poseprobe_ros.core.geometry.se3 import rotation_angle_deg  # noqa: E402
 from poseprobe_ros.core.config import PipelineConfig  # noqa: E402
 from poseprobe_ros.core.init.matching import Matcher, fundamental_support  # noqa: E402
-from poseprobe_ros.core.init.registration import sampson_px  # noqa: E402
+from poseprobe_ros.core.geometry.epipolar import sampson_px  # noqa: E402
 from run_header import run_header  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -28,7 +28,7 @@ import torch  # noqa: E402
 from poseprobe_ros.bagio.reader import read_capture_bag  # noqa: E402
 from poseprobe_ros.core.config import PipelineConfig  # noqa: E402
 from poseprobe_ros.core.init.matching import Matcher  # noqa: E402
-from poseprobe_ros.core.init.registration import sampson_px  # noqa: E402
+from poseprobe_ros.core.geometry.epipolar import sampson_px  # noqa: E402
 from poseprobe_ros.synth.capture import CaptureConfig, make_capture  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -8,7 +8,8 @@ Every seed draws its own scene variant (`wide_capture_config`): probe shape and 
 probes included), table and wall patterns (repetitive ones included), camera elevation 10-70 deg, baselines
 20-70 deg, roll up to 10 deg, probe size in the frame, lens distortion (|k1| <= 0.1). A view is "right" when its
 rotation is within 2 deg of the truth under the rotation alignment most views agree with (a wrong view cannot
-drag the right ones with it), "wrong" when registered and further off, "refused" when not registered.
+drag the right ones with it), "wrong" when registered and further off, "refused" when not registered, "alone"
+when it is the only registered view of its scene (nothing to score it against).
 Ground truth is read only to score the views after estimation. The development seeds (1000-...) are the ones
 looked at; the held-back seeds (5000-...) are only scored.
 """
@@ -94,17 +95,29 @@ def consensus_rotation_errors(R_est: list[np.ndarray | None], R_gt: list[np.ndar
     return out
 
 
-def score_views(estimates, ground_truth) -> list[dict]:
-    """One row per view: verdict (right / wrong / refused), rotation error, confidence, reason."""
+def _verdicts(estimates, ground_truth) -> list[tuple[str, float | None]]:
     R_gt = [ground_truth.T_world_camera[e.stamp][:3, :3] for e in estimates]
     R_est = [None if e.T_probe_camera is None else e.T_probe_camera[:3, :3] for e in estimates]
-    errors = consensus_rotation_errors(R_est, R_gt)
+    out = []
+    alone = sum(R is not None for R in R_est) == 1
+    for err in consensus_rotation_errors(R_est, R_gt):
+        verdict = "refused" if err is None else "alone" if alone else "right" if err < RIGHT_DEG else "wrong"
+        out.append((verdict, None if err is None or not np.isfinite(err) else round(err, 3)))
+    return out
+
+
+def score_views(pipeline, ground_truth) -> list[dict]:
+    """One row per view: the reported verdict (right / wrong / refused), rotation error, confidence and reason,
+    and the same for the pose the pipeline held before its trust check (candidate_*), with the check's evidence."""
+    reported, candidates = pipeline.estimates(), pipeline.candidate_estimates()
     rows = []
-    for e, err in zip(estimates, errors):
-        verdict = "refused" if err is None else ("right" if err < RIGHT_DEG else "wrong")
-        rows.append({"verdict": verdict, "rot_deg": None if err is None or not np.isfinite(err) else round(err, 3),
-                     "confidence": round(float(e.confidence), 4), "reason": e.reason,
-                     "T_probe_camera": None if e.T_probe_camera is None else np.round(e.T_probe_camera, 6).tolist()})
+    for e, c, (verdict, err), (c_verdict, c_err), evidence in zip(
+            reported, candidates, _verdicts(reported, ground_truth), _verdicts(candidates, ground_truth),
+            pipeline.trust_evidence()):
+        rows.append({"verdict": verdict, "rot_deg": err, "confidence": round(float(e.confidence), 4),
+                     "reason": e.reason, "candidate_verdict": c_verdict, "candidate_rot_deg": c_err,
+                     "evidence": evidence,
+                     "T_probe_camera": None if c.T_probe_camera is None else np.round(c.T_probe_camera, 6).tolist()})
     return rows
 
 
@@ -116,11 +129,14 @@ def summarise(scenes: list[dict]) -> dict:
     return {"scenes": len(scenes), "views": n, "right": len(right),
             "wrong": sum(v["verdict"] == "wrong" for v in views),
             "refused": sum(v["verdict"] == "refused" for v in views),
+            "alone": sum(v["verdict"] == "alone" for v in views),
             "right_share": round(len(right) / max(n, 1), 3),
             "mean_rot_deg_right": round(float(np.mean([v["rot_deg"] for v in right])), 3) if right else None,
             "confidence_ge_0.9": len(confident),
             "right_share_confidence_ge_0.9": (round(sum(v["verdict"] == "right" for v in confident) / len(confident), 3)
-                                              if confident else None)}
+                                              if confident else None),
+            "before_trust_check": {k: sum(v.get("candidate_verdict") == k for v in views)
+                                   for k in ("right", "wrong", "refused", "alone")}}
 
 
 def _commit() -> str:
@@ -162,7 +178,7 @@ def main(argv=None) -> int:
         bag = read_capture_bag(bag_path)
         t0 = time.perf_counter()
         run = estimate_capture(bag.frames, replace(config))
-        rows = score_views(run.estimates, bag.ground_truth)
+        rows = score_views(run.pipeline, bag.ground_truth)
         scenes.append({"seed": seed, **describe(capture_config), "seconds": round(time.perf_counter() - t0, 1),
                        "views": rows})
         verdicts = " ".join(f"{r['verdict'][0].upper()}{'' if r['rot_deg'] is None else format(r['rot_deg'], '.1f')}"

@@ -11,9 +11,8 @@ from .init.mask_align import MaskAlignConfig
 from .init.matching import MatcherConfig
 from .init.pnp import PnPConfig
 from .init.registration import LiftConfig
+from .init.trust import TrustConfig
 from .optim.bundle_adjust import BundleAdjustConfig
-
-INIT_MODES = ("pnp", "identity", "noisy_pnp")
 
 
 @dataclass
@@ -61,22 +60,14 @@ class PipelineConfig:
     """Template settings."""
     bundle_adjust: BundleAdjustConfig = field(default_factory=BundleAdjustConfig)
     """Incremental bundle adjustment of poses and probe surface points after each registration."""
-    init_mode: str = "pnp"
-    """Initial poses of later views: "pnp" (the method), "identity" (the previous view's pose) or
-    "noisy_pnp" (PnP poses perturbed by init_noise), the paper's initial-pose ablation."""
-    init_noise: float = 0.3
-    """noisy_pnp: relative noise; rotation angle ~ init_noise rad (rms) and translation ~ init_noise x
-    the camera's distance to the probe (rms), random directions."""
     refine: RefineConfig = field(default_factory=RefineConfig)
     """Refinement budget and weights."""
+    trust: TrustConfig = field(default_factory=TrustConfig)
+    """When a registered view is reported (confidence and its acceptance threshold)."""
     seed: int = 0
     """Seed of every random choice (RANSAC, noise)."""
 
     def __post_init__(self) -> None:
-        if self.init_mode not in INIT_MODES:
-            raise ConfigError(f"init_mode must be one of {INIT_MODES}, got {self.init_mode!r}")
-        if self.init_noise < 0:
-            raise ConfigError(f"init_noise must be >= 0, got {self.init_noise}")
         if self.probe_size is not None:
             dims = np.atleast_1d(np.asarray(self.probe_size, dtype=np.float64))
             if dims.size not in (1, 3) or not np.all(np.isfinite(dims)) or np.any(dims <= 0):

@@ -24,8 +24,12 @@ from .geometry.camera import camera_rays, pixel_grid, project, undistort_image, 
 from .init.geometric_refine import GeometricRefiner, PairMatches
 from .init.mask_align import align_first_view
 from .init.matching import Matcher, Matches
-from .init.registration import PosedView, sampson_px, essential_inliers, lift_pixels, register_view
+from .geometry.epipolar import sampson_px
+from .init.registration import (PosedView, epipolar_support, essential_inliers, lift_pixels, register_view,
+                                scene_relative_candidate)
 from .init.silhouette import Silhouette, silhouette_outline, worst_tangency_deg
+from .init.trust import scene_agreement, view_confidence
+from .init.visual_hull import HullView, hull_coverages
 from .optim.bundle_adjust import bundle_adjust
 from .probe.mesh import extract_mesh
 from .probe.raycast import raycast_surface
@@ -46,7 +50,8 @@ class ViewEstimate:
     n_inliers: int
     """PnP inliers (mask-aligned first view: 0)."""
     confidence: float
-    """PnP inlier ratio, or the silhouette IoU of the mask-aligned first view."""
+    """Trust in the pose, 0-1 (core/init/trust.py): a view is reported registered only at
+    trust.accept_confidence or above."""
 
 
 class ObjectBranch(Protocol):
@@ -75,6 +80,7 @@ class _View:
     estimate: ViewEstimate
     matches: dict[int, Matches] = field(default_factory=dict)  # registered index -> inlier matches (a=that view)
     silhouette: Silhouette | None = None  # outline of the undistorted mask (epipolar tangency)
+    by_scene: bool = False  # registered from full-image matches (too few probe matches)
 
 
 class PoseProbePipeline:
@@ -104,8 +110,8 @@ class PoseProbePipeline:
         self._structure: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # view -> (uv, probe points) from bundle adjustment
         self._adjusted_views: frozenset[int] = frozenset()  # registered views at the last full bundle adjustment
         self._scene_matches: dict[tuple[int, int], Matches] = {}  # full-image matches (undistorted)
-        self._pair_turns: dict[tuple[int, int], int] = {}  # (a, b) -> quarter turns of b its probe matches took
-        self._rng = np.random.default_rng(self.config.seed)
+        self._trust: dict[int, tuple[float, str]] = {}  # registered view -> (confidence, why), from _assess()
+        self._evidence: dict[int, dict] = {}  # registered view -> what its confidence came from
         if getattr(self, "_matcher", None) is None:
             self._matcher = Matcher(self.config.matcher)
             self._scene_matcher = Matcher(replace(self.config.matcher, probe_crop_px=0))
@@ -121,8 +127,72 @@ class PoseProbePipeline:
         return dict(self._times)
 
     def estimates(self) -> list[ViewEstimate]:
-        """Current best estimate per view, in add order."""
-        return [v.estimate for v in self._views]
+        """Current estimate per view, in add order, as reported: a registered pose whose confidence is below
+        trust.accept_confidence is held back (registered False, T None, the reason says why)."""
+        return [self._reported(k) for k in range(len(self._views))]
+
+    def candidate_estimates(self) -> list[ViewEstimate]:
+        """Every pose the pipeline holds, trusted or not (diagnostics and evaluation of the trust check)."""
+        return [replace(v.estimate, confidence=self._trust.get(k, (0.0, ""))[0]) for k, v in enumerate(self._views)]
+
+    def _reported(self, index: int) -> ViewEstimate:
+        est = self._views[index].estimate
+        if not est.registered:
+            return est
+        confidence, why = self._trust.get(index, (0.0, "not assessed yet"))
+        if confidence >= self.config.trust.accept_confidence:
+            return replace(est, T_probe_camera=est.T_probe_camera.copy(), confidence=confidence)
+        return ViewEstimate(est.stamp, False, None, f"held back: confidence {confidence:.2f} < "
+                            f"{self.config.trust.accept_confidence:g} ({why}); candidate: {est.reason}",
+                            est.n_inliers, confidence)
+
+    def _hull_coverages(self, indices: list[int]) -> list[float]:
+        """Per view, the share of its mask the visual hull of the views `indices` covers."""
+        views = [HullView(self._views[k].estimate.T_probe_camera, self._views[k].K, self._views[k].mask) for k in indices]
+        box = self._aabb() * 3.0  # loose: the carve tightens it (the probe need not fit the cuboid)
+        cfg = self.config.trust
+        return hull_coverages(views, box, cfg.hull_resolution, cfg.hull_tolerance_px)
+
+    def _assess(self) -> None:
+        """Confidence of every registered view from evidence the cuboid does not shape: the visual hull of the
+        set, the probe and full-image matches that agree with the current poses, and whether the full-image
+        matches' own essential matrix agrees with them."""
+        reg = self._registered()
+        cfg = self.config.trust
+        poses = {k: self._views[k].estimate.T_probe_camera for k in reg}
+        support = {k: 0 for k in reg}
+        conflicts: dict[int, list[str]] = {k: [] for k in reg}
+        for p in self.pair_matches():
+            n = int((sampson_px(poses[p.i], self._views[p.i].K, poses[p.j], self._views[p.j].K, p.uv_i, p.uv_j)
+                     < cfg.epipolar_px).sum())
+            support[p.i] += n
+            support[p.j] += n
+        for (a, b), m in self._scene_matches.items():
+            if a not in poses or b not in poses or len(m) < 8:
+                continue
+            agree, n_essential = scene_agreement(poses[a], self._views[a].K, poses[b], self._views[b].K, m, cfg)
+            support[a] += agree
+            support[b] += agree
+            if n_essential >= cfg.min_scene_conflict_matches and agree < cfg.min_scene_agreement * n_essential:
+                for k in (a, b):
+                    conflicts[k].append(f"views {a}-{b}: {agree} of {n_essential} full-image matches agree")
+        coverage = min(self._hull_coverages(reg)) if len(reg) >= 2 else 0.0
+        self._trust, self._evidence = {}, {}
+        for k in reg:
+            conf = 0.0 if conflicts[k] else view_confidence(len(reg), coverage, support[k], cfg)
+            if conflicts[k]:
+                why = "the full-image matches disagree with the pose (" + "; ".join(conflicts[k]) + ")"
+            elif len(reg) < cfg.min_views:
+                why = f"only {len(reg)} view(s) registered: a pair cannot vouch for itself, waiting for a third"
+            else:
+                why = f"{len(reg)} consistent views, hull coverage {coverage:.3f}, {support[k]} matches agree"
+            self._trust[k] = (conf, why)
+            self._evidence[k] = {"views": len(reg), "hull_coverage": round(coverage, 4), "support": support[k],
+                                 "conflicts": conflicts[k]}
+
+    def trust_evidence(self) -> list[dict | None]:
+        """Per view, what its confidence was computed from (None: not registered)."""
+        return [self._evidence.get(k) for k in range(len(self._views))]
 
     @property
     def half_extents(self) -> np.ndarray:
@@ -165,7 +235,8 @@ class PoseProbePipeline:
             view.estimate = ViewEstimate(frame.stamp, False, None, str(exc), 0, 0.0)
         if view.estimate.registered:
             self._adjust_with(index, view.estimate)
-        return view.estimate
+        self._assess()
+        return self._reported(index)
 
     def _adjust_with(self, index: int, estimate: ViewEstimate) -> None:
         """Incremental bundle adjustment with a newly registered view. The view is taken back (and every
@@ -178,25 +249,33 @@ class PoseProbePipeline:
         state = (self._structure, self._adjusted_views)
         view.estimate = estimate
         self._drop_refiner()
-        check = self.config.init_mode == "pnp" and view.silhouette is not None and bool(saved)
+        check = view.silhouette is not None and bool(saved)
+        with_scene = self.config.bundle_adjust.scene_in_incremental or view.by_scene
         if check:
             # first on the matches alone: started from the PnP pose, the joint adjustment can bend a
             # wrong match set into agreement with the silhouettes; from the matches' own optimum it cannot
-            self._bundle_adjust(with_scene=False, silhouettes=False)
-        self._bundle_adjust(with_scene=self.config.bundle_adjust.scene_in_incremental)
+            self._bundle_adjust(with_scene=with_scene, silhouettes=False)
+        self._bundle_adjust(with_scene=with_scene)
         if not check:
             return
         worst = worst_tangency_deg(view.estimate.T_probe_camera, view.silhouette,
                                    [(self._views[k].estimate.T_probe_camera, self._views[k].silhouette) for k in saved])
+        why = ""
         if worst > self.config.pnp.max_tangency_deg:
+            why = (f"pose inconsistent with the probe's silhouettes after adjustment (epipolar tangency off by "
+                   f"{worst:.1f} deg > {self.config.pnp.max_tangency_deg} deg): wrong matches?")
+        elif len(saved) >= 2:
+            # the visual hull of all the views: a check across views that pairs of silhouettes cannot make
+            covered = self._hull_coverages([*saved, index])
+            if min(covered) < self.config.trust.min_hull_coverage:
+                why = (f"the visual hull of the registered views with this one covers only {min(covered):.3f} of a "
+                       f"mask (< {self.config.trust.min_hull_coverage:g}): pose inconsistent with the others")
+        if why:
             for k, T_old in saved.items():
                 self._views[k].estimate.T_probe_camera = T_old
             self._structure, self._adjusted_views = state
-            view.matches = {}
-            view.estimate = ViewEstimate(view.frame.stamp, False, None,
-                                         f"view {view.frame.stamp}: pose inconsistent with the probe's silhouettes "
-                                         f"after adjustment (epipolar tangency off by {worst:.1f} deg > "
-                                         f"{self.config.pnp.max_tangency_deg} deg): wrong matches? ({estimate.reason})",
+            view.matches, view.by_scene = {}, False
+            view.estimate = ViewEstimate(view.frame.stamp, False, None, f"view {view.frame.stamp}: {why} ({estimate.reason})",
                                          estimate.n_inliers, 0.0)
 
     def _drop_refiner(self) -> None:
@@ -216,18 +295,18 @@ class PoseProbePipeline:
                     est = ViewEstimate(v.frame.stamp, False, None, str(exc), 0, 0.0)
                 if est.registered:
                     self._adjust_with(k, est)
+        self._assess()
         return self.estimates()
 
-    def _bundle_adjust(self, force: bool = False, with_scene: bool = True, silhouettes: bool = True) -> None:
+    def _bundle_adjust(self, with_scene: bool = True, silhouettes: bool = True) -> None:
         """All registered poses by eq:geo-cons (optim/bundle_adjust.py).
 
         Incremental steps (after each registration) use the probe matches and silhouettes only, so that
         first poses come fast; refine() adds the full-image matches (with_scene), which need a whole-image
-        matching pass per pair. Skipped for the identity / noisy initial-pose ablations, whose point is
-        what refinement does from a bad start.
+        matching pass per pair.
         """
         reg = self._registered()
-        if len(reg) < 2 or (self.config.init_mode != "pnp" and not force):
+        if len(reg) < 2:
             return
         poses = {k: self._views[k].estimate.T_probe_camera for k in reg}
         Ks = {k: self._views[k].K for k in reg}
@@ -240,14 +319,6 @@ class PoseProbePipeline:
         outlines = {k: self._views[k].silhouette for k in reg} if silhouettes else None
         res = bundle_adjust(poses, Ks, probe_pairs, radius, self.config.bundle_adjust, scene_pairs=scene,
                             silhouettes=outlines)
-        regate = self.config.bundle_adjust.scene_regate_px
-        if scene and regate > 0:
-            # the gate against the probe's poses is loose (they can be degrees off); against the adjusted poses
-            # a tighter one drops the full-image matches that are wrong but were within it
-            close = [sampson_px(res.poses[p.i], Ks[p.i], res.poses[p.j], Ks[p.j], p.uv_i, p.uv_j) < regate for p in scene]
-            scene = [PairMatches(p.i, p.j, p.uv_i[ok], p.uv_j[ok], p.confidence[ok]) for p, ok in zip(scene, close)]
-            res = bundle_adjust(res.poses, Ks, probe_pairs, radius, self.config.bundle_adjust, scene_pairs=scene,
-                                silhouettes=outlines)
         for k in reg:
             self._views[k].estimate.T_probe_camera = res.poses[k]
         self._structure = res.points
@@ -258,19 +329,7 @@ class PoseProbePipeline:
         out = []
         for n, a in enumerate(reg):
             for b in reg[n + 1:]:
-                if (a, b) not in self._scene_matches:
-                    va, vb = self._views[a], self._views[b]
-                    t0 = time.perf_counter()
-                    # the pair's in-plane rotation is the probe matches' (no second search over the whole images)
-                    turns = self._pair_turns.get((a, b))
-                    if turns is None and (b, a) in self._pair_turns:
-                        turns = (-self._pair_turns[(b, a)]) % 4
-                    m = self._scene_matcher.match(a, va.frame.rgb, va.frame.mask, b, vb.frame.rgb, vb.frame.mask,
-                                                  region="scene", quarter_turns=None if turns is None else (turns,))
-                    self._tick("matching", t0)
-                    self._scene_matches[(a, b)] = Matches(undistort_uv(m.uv_a, va.frame.camera),
-                                                          undistort_uv(m.uv_b, vb.frame.camera), m.confidence)
-                m = self._scene_matches[(a, b)]
+                m = self._scene_match(a, b)
                 if len(m) == 0:
                     continue
                 # geometrically verified on their own (essential matrix), and roughly consistent with the
@@ -279,6 +338,22 @@ class PoseProbePipeline:
                 ok &= essential_inliers(m.uv_a, Ks[a], m.uv_b, Ks[b])
                 out.append(PairMatches(a, b, m.uv_a[ok], m.uv_b[ok], m.confidence[ok]))
         return out
+
+    def _scene_match(self, a: int, b: int) -> Matches:
+        """Undistorted full-image matches of views a and b, uv_a in view a (computed once per pair)."""
+        if a > b:
+            return self._scene_match(b, a).swapped()
+        if (a, b) not in self._scene_matches:
+            va, vb = self._views[a], self._views[b]
+            t0 = time.perf_counter()
+            # the in-plane rotation is searched again, not taken from the probe's matches: a low-texture probe's
+            # wrong turn would make these matches agree with its wrong pose
+            m = self._scene_matcher.match(a, va.frame.rgb, va.frame.mask, b, vb.frame.rgb, vb.frame.mask,
+                                          region="scene")
+            self._tick("matching", t0)
+            self._scene_matches[(a, b)] = Matches(undistort_uv(m.uv_a, va.frame.camera),
+                                                  undistort_uv(m.uv_b, vb.frame.camera), m.confidence)
+        return self._scene_matches[(a, b)]
 
     def _lift(self, index: int, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Surface points of pixels of a posed view: the bundle-adjusted probe points near each pixel
@@ -337,7 +412,6 @@ class PoseProbePipeline:
         t0 = time.perf_counter()
         m = self._matcher.match(a, va.frame.rgb, va.frame.mask, b, vb.frame.rgb, vb.frame.mask, region="probe")
         self._tick("matching", t0)
-        self._pair_turns[(a, b)] = m.quarter_turns
         return Matches(undistort_uv(m.uv_a, va.frame.camera), undistort_uv(m.uv_b, vb.frame.camera), m.confidence,
                        m.quarter_turns)
 
@@ -352,25 +426,43 @@ class PoseProbePipeline:
                             silhouettes={k: self._views[k].silhouette for k in posed}, new_silhouette=view.silhouette)
         self._tick("pnp", t0)
         if not reg.pnp.ok:
-            raise RegistrationError(f"view {stamp}: {reg.pnp.reason} ({reg.n_matches} probe matches, "
-                                    f"{reg.n_lifted} on the probe)")
+            why = f"{reg.pnp.reason} ({reg.n_matches} probe matches, {reg.n_lifted} on the probe)"
+            return self._register_by_scene(index, posed, matches, why)
         view.matches = {k: matches[k].subset(reg.per_view_inliers[k]) for k in posed}
-        T = reg.pnp.T_probe_camera
-        mode = self.config.init_mode
-        if mode == "identity":
-            T = self._views[posed[-1]].estimate.T_probe_camera.copy()
-        elif mode == "noisy_pnp":
-            T = self._perturb(T)
-        reason = {"pnp": reg.pnp.reason, "identity": "registered (initialised at the previous view's pose)",
-                  "noisy_pnp": "registered by PnP (+ noise)"}[mode]
-        return ViewEstimate(stamp, True, T, f"{reason}: {reg.pnp.n_inliers} inliers, {reg.pnp.median_px:.2f} px median",
+        return ViewEstimate(stamp, True, reg.pnp.T_probe_camera,
+                            f"{reg.pnp.reason}: {reg.pnp.n_inliers} inliers, {reg.pnp.median_px:.2f} px median",
                             reg.pnp.n_inliers, reg.pnp.inlier_ratio)
 
-    def _perturb(self, T: np.ndarray) -> np.ndarray:
-        s = self.config.init_noise
-        dist = float(np.linalg.norm(T[:3, 3]))
-        xi = np.concatenate([self._rng.normal(size=3) * s / np.sqrt(3), self._rng.normal(size=3) * s * dist / np.sqrt(3)])
-        return T @ se3.se3_exp(xi)
+    def _register_by_scene(self, index: int, posed: list[int], matches: dict[int, Matches], why: str) -> ViewEstimate:
+        """A view the probe's matches could not pose: the full-image matches with a posed view give its rotation and
+        baseline direction, the probe the baseline's length; the silhouettes must agree, as for every view."""
+        view = self._views[index]
+        if not self.config.trust.scene_registration or view.silhouette is None:
+            raise RegistrationError(f"view {view.frame.stamp}: {why}")
+        rows, cols = np.nonzero(view.mask)
+        centre = np.array([cols.mean(), rows.mean()])
+        outlines = [(self._views[k].estimate.T_probe_camera, self._views[k].silhouette) for k in posed]
+        best: tuple[int, np.ndarray, int] | None = None
+        for k in posed:
+            posed_view = PosedView(k, self._views[k].estimate.T_probe_camera, self._views[k].K)
+            T, n = scene_relative_candidate(posed_view, self._scene_match(k, index), view.K, centre,
+                                            self.config.pnp.min_support)
+            if T is None or worst_tangency_deg(T, view.silhouette, outlines) > self.config.pnp.max_tangency_deg:
+                continue
+            if best is None or n > best[2]:
+                best = (k, T, n)
+        if best is None:
+            raise RegistrationError(f"view {view.frame.stamp}: {why}; full-image matches gave no pose that agrees "
+                                    f"with the silhouettes")
+        k, T, n = best
+        pv = [PosedView(j, self._views[j].estimate.T_probe_camera, self._views[j].K) for j in posed]
+        view.matches = {j: matches[j].subset(sampson_px(pv_j.T_probe_camera, pv_j.K, T, view.K, matches[j].uv_a,
+                                                        matches[j].uv_b) < 1.5)
+                        for j, pv_j in zip(posed, pv) if j in matches}
+        view.by_scene = True
+        n_probe = epipolar_support(T, view.K, pv, matches)
+        return ViewEstimate(view.frame.stamp, True, T, f"registered by full-image matches with view {k} ({n} essential "
+                            f"inliers, {n_probe} probe matches agree; probe alone: {why})", n, 0.0)
 
     # -- refinement -----------------------------------------------------------------------
     def pair_matches(self) -> list[PairMatches]:
@@ -404,7 +496,8 @@ class PoseProbePipeline:
         """
         steps = self.config.refine.max_steps if max_steps is None else int(max_steps)
         if steps > 0 and frozenset(self._registered()) != self._adjusted_views:
-            self._bundle_adjust(force=True)  # e.g. the identity / noisy-PnP ablations start here
+            self._bundle_adjust()
+            self._assess()
         if self._refiner is None:
             self._refiner = self._build_refiner()
         if self._refiner is None:
@@ -421,6 +514,8 @@ class PoseProbePipeline:
             self._tick("refine", t0)
             if on_progress is not None:
                 on_progress(self.estimates(), terms)
+        if steps > 0 and self._factory is not None:
+            self._assess()  # the learned branch moves the poses
 
     def _step_branch(self) -> dict[str, float]:
         if self._branch is None:

@@ -84,12 +84,12 @@ def test_first_view_with_empty_mask_then_good_views():
     bad = pipe.add_view(Frame(f0.stamp, f0.rgb, np.zeros_like(f0.mask), f0.camera))
     assert not bad.registered and bad.reason
     good = pipe.add_view(cap.frames[1])
-    assert good.registered and "mask alignment" in good.reason
+    # posed by mask alignment, but a lone view is held back until other views confirm it
+    assert not good.registered and "held back" in good.reason and "mask alignment" in good.reason
+    assert pipe.candidate_estimates()[1].registered
 
 
 def test_config_validation():
-    with pytest.raises(ConfigError):
-        PipelineConfig(init_mode="colmap")
     with pytest.raises(ConfigError):
         PipelineConfig(probe_size=(0.1, -1.0, 0.2))
     assert np.allclose(PipelineConfig(probe_size=0.2).initial_half_extents(), [0.1, 0.1, 0.1])

@@ -14,6 +14,7 @@ import poselib
 import torch
 
 from ..geometry import se3
+from ..geometry.epipolar import sampson_px
 from ..geometry.camera import camera_rays
 from ..probe.raycast import raycast_surface
 from .matching import Matches
@@ -169,21 +170,6 @@ def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, 
     return Registration(pnp=res, n_matches=n_matches, n_lifted=len(pts_all), per_view_inliers=per_view)
 
 
-def sampson_px(T_probe_a, K_a, T_probe_b, K_b, uv_a, uv_b) -> np.ndarray:
-    """Sampson distance (pixels, approximately) of matches under the two poses."""
-    T_b_a = se3.invert(T_probe_b) @ T_probe_a
-    R, t = T_b_a[:3, :3], T_b_a[:3, 3]
-    E = se3.hat_np(t) @ R
-    F = np.linalg.inv(K_b).T @ E @ np.linalg.inv(K_a)
-    xa = np.c_[uv_a, np.ones(len(uv_a))]
-    xb = np.c_[uv_b, np.ones(len(uv_b))]
-    Fx = xa @ F.T
-    Ftx = xb @ F
-    num = np.sum(xb * Fx, axis=1) ** 2
-    den = Fx[:, 0] ** 2 + Fx[:, 1] ** 2 + Ftx[:, 0] ** 2 + Ftx[:, 1] ** 2
-    return np.sqrt(num / np.maximum(den, 1e-18))
-
-
 def epipolar_support(T_new: np.ndarray, K_new: np.ndarray, posed: list[PosedView], matches: dict[int, Matches],
                      px: float = 1.5) -> int:
     """Matches with every posed view that are epipolar-consistent (< px) with a candidate pose and
@@ -241,3 +227,30 @@ def relative_pose_candidate(view: PosedView, m: Matches, K_new: np.ndarray, lift
     T_new_posed[:3, :3] = R
     T_new_posed[:3, 3] = scale * t
     return view.T_probe_camera @ se3.invert(T_new_posed)
+
+
+def scene_relative_candidate(view: PosedView, m: Matches, K_new: np.ndarray, mask_centre_uv: np.ndarray,
+                             min_inliers: int = 30, max_epipolar_px: float = 1.5) -> tuple[np.ndarray | None, int]:
+    """(T_probe_camera or None, essential-matrix inliers) of a new view from full-image matches with one posed view:
+    the rotation and baseline direction from their essential matrix, the baseline's length from the probe, whose
+    centre (the probe frame's origin) must lie on the new view's ray through its mask's centre. For probes with too
+    few matches of their own: the table and the background carry the relative pose, the probe only its scale."""
+    if len(m) < min_inliers:
+        return None, 0
+    pose, info = poselib.estimate_relative_pose(m.uv_a, m.uv_b, _poselib_camera(view.K), _poselib_camera(K_new),
+                                                {"max_epipolar_error": max_epipolar_px})
+    n_inliers = int(np.asarray(info.get("inliers", []), bool).sum())
+    if n_inliers < min_inliers:
+        return None, n_inliers
+    R_posed = view.T_probe_camera[:3, :3]
+    R_new = R_posed @ pose.R.T  # x_new = R x_posed + t
+    direction = R_posed @ (-pose.R.T @ pose.t)  # unit baseline, probe frame
+    ray = R_new @ np.linalg.solve(K_new, np.r_[mask_centre_uv, 1.0])
+    C_posed = view.T_probe_camera[:3, 3]
+    (s, mu), *_ = np.linalg.lstsq(np.stack([direction, ray / np.linalg.norm(ray)], axis=1), -C_posed, rcond=None)
+    if s <= 0 or mu <= 0:
+        return None, n_inliers
+    T = np.eye(4)
+    T[:3, :3] = R_new
+    T[:3, 3] = C_posed + s * direction
+    return T, n_inliers

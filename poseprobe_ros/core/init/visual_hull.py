@@ -76,7 +76,14 @@ def coverage(view: HullView, hull: np.ndarray, voxel: float, tolerance_px: int) 
 
 def hull_coverages(views: list[HullView], box: np.ndarray, resolution: int = 64,
                    tolerance_px: int = 3) -> list[float]:
-    """Per view, the share of its mask covered by the visual hull of all the views (1.0 = consistent)."""
+    """Per view, the share of its mask covered by the visual hull of all the views (1.0 = consistent).
+
+    `box` only has to contain the probe: a coarse carve over it finds the hull's bounds, the fine carve runs
+    over those (so a loose box costs no resolution)."""
+    coarse, step = voxel_centres(box, max(resolution // 2, 8))
+    kept = coarse[carve(views, coarse, tolerance_px)]
+    if len(kept):
+        box = np.stack([np.maximum(kept.min(axis=0) - step, box[0]), np.minimum(kept.max(axis=0) + step, box[1])])
     points, voxel = voxel_centres(box, resolution)
     hull = points[carve(views, points, tolerance_px)]
     return [coverage(v, hull, voxel, tolerance_px) for v in views]

@@ -63,9 +63,6 @@ class BundleAdjustConfig:
     whole-image matching pass per new pair before the next view's pose), not only in refine()."""
     scene_epipolar_px: float = 8.0
     """Full-image matches must agree with the current (probe-based) poses within this Sampson distance."""
-    scene_regate_px: float = 0.0
-    """When > 0, the pipeline adjusts once more with only the full-image matches within this Sampson distance
-    of the adjusted poses (0: one adjustment)."""
     scene_weight: float = 1.0
     """Weight of a full-image match's residuals relative to a probe match's (both also weighted by their
     confidence)."""

@@ -79,7 +79,7 @@ def pose_consistent_matches(frames: Sequence[Frame], poses: Sequence[np.ndarray]
     many were dropped. `max_px` <= 0 keeps all."""
     from ..geometry.camera import undistort_uv
     from ..init.matching import Matches
-    from ..init.registration import sampson_px
+    from ..geometry.epipolar import sampson_px
 
     if max_px <= 0:
         return list(matches), 0

@@ -3,20 +3,11 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from poseprobe_ros.core.geometry.camera import project
+from poseprobe_ros.synth.views import look_at
 from poseprobe_ros.core.init.visual_hull import HullView, hull_coverages
 
 K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
 BOX = np.array([[-1.5, -1.5, -1.5], [1.5, 1.5, 1.5]])
-
-
-def _look_at(centre):
-    z = -centre / np.linalg.norm(centre)
-    x = np.cross(z, [0, 0, 1.0])
-    x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
-    T[:3, 3] = centre
-    return T
 
 
 def _mask(T, half=np.array([1.0, 0.6, 0.4])):
@@ -42,7 +33,7 @@ def _mask(T, half=np.array([1.0, 0.6, 0.4])):
 
 def _views():
     centres = [np.array([6.0, 0, 2]), np.array([3, 5.2, 3]), np.array([-3, 4.5, 1.5])]
-    return [HullView(T, K, _mask(T)) for T in map(_look_at, centres)]
+    return [HullView(T, K, _mask(T)) for T in (look_at(c, np.zeros(3)) for c in centres)]
 
 
 def test_right_poses_cover_every_mask():
