@@ -1,4 +1,4 @@
-"""What the scene field's geometry is worth: keyframe colours blended on its depth, and its depth of the table.
+"""What the scene field's geometry is worth: its held-out views, and its depth of the table.
 
 Usage:
     .venv/bin/python benchmarks/scene_geometry.py [--bags A.mcap ...] [--max-steps 1400] [--model-dir DIR]
@@ -7,9 +7,8 @@ Usage:
 Per bag, the scene stage's training with GROUND-TRUTH training poses (development mode, as `run_scene.py`
 without --poses-tum; `--model-dir` keeps the trained field as DIR/<bag stem>/branch.pt and reuses it), then:
 
-1. Held-out views (test-time refined poses, as the benchmark's "with" column) rendered twice: with the
-   field's colours, and with keyframe colours blended on the field's depth (`core/scene/keyframe_blend.py`).
-   If the field's depth were right, the blend would be as sharp as the keyframes.
+1. Held-out views (test-time refined poses, as the benchmark's "with" column) rendered with the field's
+   colours: PSNR / SSIM per view and their mean.
 2. Synthetic bags whose scene description (`<bag stem minus _3view/_6view>_scene.json` beside the bag) gives
    the table height: per keyframe, the field's depth of the table in the image's bottom 30 % rows (the table
    between the camera and the objects, seen by that keyframe alone) against the true depth there.
@@ -34,7 +33,6 @@ from poseprobe_ros.core.geometry.alignment import Sim3  # noqa: E402
 from poseprobe_ros.core.geometry.camera import undistort_image  # noqa: E402
 from poseprobe_ros.core.novel_view_eval import NovelViewEvalConfig, probe_from_world, refine_eval_pose  # noqa: E402
 from poseprobe_ros.core.scene.branch import SceneBranch  # noqa: E402
-from poseprobe_ros.core.scene.keyframe_blend import KeyframeBlendConfig, KeyframeBlender  # noqa: E402
 from poseprobe_ros.core.scene.metrics import psnr, ssim  # noqa: E402
 from poseprobe_ros.core.scene.stage import SceneStageConfig, fit_scene  # noqa: E402
 from poseprobe_ros.core.scene.train import fixed_pose_fn  # noqa: E402
@@ -66,25 +64,18 @@ def trained_branch(bag, max_steps: int, model_file: Path | None, log) -> tuple[S
     return branch, sim3, f"trained, {max_steps} steps"
 
 
-def held_out(branch: SceneBranch, bag, sim3: Sim3, tolerances: list[float]) -> dict:
-    """PSNR / SSIM of the held-out views with the field's colours and with the keyframe blend at each depth
-    tolerance (`KeyframeBlendConfig.depth_tolerance`)."""
-    blenders = {f"blend_{tol:g}": KeyframeBlender(branch, KeyframeBlendConfig(depth_tolerance=tol)) for tol in tolerances}
+def held_out(branch: SceneBranch, bag, sim3: Sim3) -> dict:
+    """PSNR / SSIM of the held-out views with the field's colours, per view and their mean."""
     rows = []
     for k, ev in enumerate(bag.ground_truth.eval_views):
         reference = undistort_image(ev.rgb, ev.camera)[..., :3]
         T = refine_eval_pose(branch, probe_from_world(sim3, ev.T_world_camera), reference, ev.camera.K,
                              NovelViewEvalConfig(), k)
         field_rgb, _ = branch.render(T, ev.camera)
-        row = {"stamp": ev.stamp.to_tum(), "field": {"psnr": psnr(field_rgb, reference), "ssim": ssim(field_rgb, reference)}}
-        for name, blender in blenders.items():
-            blend_rgb, _, stats = blender.render(T, ev.camera)
-            row[name] = {"psnr": psnr(blend_rgb, reference), "ssim": ssim(blend_rgb, reference),
-                         "blended_share": stats["blended"]}
-        rows.append(row)
-    kinds = ["field", *blenders]
-    mean = {kind: {m: float(np.mean([r[kind][m] for r in rows])) for m in rows[0][kind]} for kind in kinds}
-    return {"blend_config": vars(KeyframeBlendConfig()), "mean": mean, "per_view": rows}
+        rows.append({"stamp": ev.stamp.to_tum(),
+                     "field": {"psnr": psnr(field_rgb, reference), "ssim": ssim(field_rgb, reference)}})
+    mean = {"field": {m: float(np.mean([r["field"][m] for r in rows])) for m in ("psnr", "ssim")}}
+    return {"mean": mean, "per_view": rows}
 
 
 def scene_description(bag_path: Path) -> dict | None:
@@ -120,8 +111,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-steps", type=int, default=1400)
     ap.add_argument("--model-dir", type=Path, default=None, help="save / reuse the trained fields here")
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--tolerances", type=float, nargs="+", default=[0.015, 0.03, 0.05],
-                    help="depth tolerances of the keyframe blend to score")
     ap.add_argument("--out", type=Path, default=Path(__file__).with_name("results_scene_geometry.json"))
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -130,14 +119,13 @@ def main(argv: list[str] | None = None) -> int:
         bag = read_capture_bag(bag_path)
         model_file = None if args.model_dir is None else args.model_dir / bag_path.stem / "branch.pt"
         branch, sim3, how = trained_branch(bag, args.max_steps, model_file, lambda s: print(s, flush=True))
-        run = {"bag": bag_path.name, "model": how, "held_out": held_out(branch, bag, sim3, args.tolerances)}
+        run = {"bag": bag_path.name, "model": how, "held_out": held_out(branch, bag, sim3)}
         desc = scene_description(bag_path)
         if desc is not None and "table_top_z" in desc:
             run["table_depth"] = table_depth(branch, bag, float(desc["table_top_z"]))
         m = run["held_out"]["mean"]
-        print(f"{bag_path.name}: held-out " + ", ".join(
-            f"{k} {v['psnr']:.2f} / {v['ssim']:.3f}" + (f" ({v['blended_share'] * 100:.0f} % blended)" if "blended_share" in v else "")
-            for k, v in m.items()) + "".join(f"; table depth x{t['median_ratio']:.2f}" for t in run.get("table_depth", [])),
+        print(f"{bag_path.name}: held-out " + ", ".join(f"{k} {v['psnr']:.2f} / {v['ssim']:.3f}" for k, v in m.items())
+              + "".join(f"; table depth x{t['median_ratio']:.2f}" for t in run.get("table_depth", [])),
               flush=True)
         results["runs"].append(run)
         args.out.write_text(json.dumps(results, indent=1))
