@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-# Capture bag (CONTRACT.md section 1): inputs to estimation.
+# Capture bag (docs/bag_format.md): inputs to estimation.
 IMAGE = "/camera/image_raw"
 CAMERA_INFO = "/camera/camera_info"
 PROBE_MASK = "/probe/mask"

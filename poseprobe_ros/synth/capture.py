@@ -141,7 +141,7 @@ def make_capture(config: CaptureConfig) -> SynthCapture:
 
 
 def write_capture_bag(capture: SynthCapture, path: str | Path, compression: str = "zstd") -> Path:
-    """Write the capture as a capture-bag MCAP (CONTRACT.md section 1); returns the path."""
+    """Write the capture as a capture-bag MCAP (docs/bag_format.md); returns the path."""
     from poseprobe_ros.bagio.writer import BagWriter
 
     path = Path(path)
