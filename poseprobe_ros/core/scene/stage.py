@@ -336,6 +336,24 @@ def run_scene_stage(frames: Sequence[Frame], poses: Sequence[np.ndarray], out_di
     probe = _probe_priors(frames, probe_depths, cfg)
     frames = [downscale_frame(f, cfg.downscale) for f in frames]
     branch, metrics = _fit_downscaled(frames, poses, cfg, log, probe=probe, joint=joint)
+    keyframes, held_out = score_scene(branch, metrics, frames, poses, cfg, ground_truth, sim3)
+    write_renders(out_dir, branch, keyframes, held_out)
+    metrics["wall_s"] = time.perf_counter() - t0
+    return metrics, branch
+
+
+def score_scene(branch, metrics: dict, frames: Sequence[Frame], poses: Sequence[np.ndarray],
+                config: SceneStageConfig | None = None, ground_truth: GroundTruth | None = None,
+                sim3=None) -> tuple[list[RenderRequest], list]:
+    """Score a trained branch into `metrics` (train-view PSNR, held-out views with ground truth, pose errors).
+
+    Args:
+        metrics: `fit_scene`'s metrics of `branch` (its "T_probe_camera" are the poses it ends with).
+        frames: the keyframes at the stage's resolution; poses: the T_probe_camera it was trained from.
+    Returns:
+        the keyframe renders to write and the held-out renders (`write_renders` takes both).
+    """
+    cfg = config or SceneStageConfig()
     if ground_truth is not None and metrics["poses_refined"]:
         metrics["pose_error"] = {"before_scene": _pose_error(frames, poses, ground_truth),
                                  "after_scene": _pose_error(frames, metrics["T_probe_camera"], ground_truth)}
@@ -358,6 +376,4 @@ def run_scene_stage(frames: Sequence[Frame], poses: Sequence[np.ndarray], out_di
         eval_views = _downscaled_eval_views(ground_truth.eval_views, cfg.downscale)
         metrics["novel_view"], held_out = evaluate_novel_views(branch, eval_views, sim3, cfg.evaluation)
         metrics["novel_view"]["model_free_baselines"] = model_free_baselines(frames, gt_train, eval_views)
-    write_renders(out_dir, branch, keyframes, held_out)
-    metrics["wall_s"] = time.perf_counter() - t0
-    return metrics, branch
+    return keyframes, held_out
