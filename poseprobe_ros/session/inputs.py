@@ -1,0 +1,153 @@
+"""Input side of the session: stamp pairing (pairing.py), conversion and checks, the bounded frame queue.
+
+Drop policy: paired frames wait in a queue of `queue_size` (stream mode; the oldest unforced frame is
+dropped when full) or of the remaining keyframe budget (views mode; frames past `max_keyframes` are
+dropped). With `block_when_full` the producer waits instead. Every drop is counted on the status.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from msg_conventions.image import image_to_rgb8, mask_from_image
+from poseprobe_ros.core.errors import MessageConversionError
+from poseprobe_ros.core.types import Frame
+from poseprobe_ros.pairing import InputProblem, PairedInput, PairingResult, ProblemKind, StampPairer
+from poseprobe_ros.session.config import SessionConfig
+from poseprobe_ros.session.status import StatusBoard
+
+
+def frame_from_pair(pair: PairedInput, image_topic: str = "image", mask_topic: str = "probe_mask") -> Frame:
+    """Convert a raw pair to a Frame; MessageConversionError names topic and stamp."""
+    try:
+        rgb = image_to_rgb8(pair.image)
+    except MessageConversionError as exc:
+        raise MessageConversionError(f"{image_topic} @ {pair.stamp}: {exc}") from None
+    try:
+        mask = mask_from_image(pair.mask)
+    except MessageConversionError as exc:
+        raise MessageConversionError(f"{mask_topic} @ {pair.stamp}: {exc}") from None
+    frame_id = str(getattr(getattr(pair.image, "header", None), "frame_id", "") or "")
+    if not frame_id and isinstance(pair.image, dict):
+        frame_id = str(pair.image.get("header", {}).get("frame_id", ""))
+    return Frame(stamp=pair.stamp, rgb=rgb, mask=mask, camera=pair.camera, frame_id=frame_id or "camera_optical_frame")
+
+
+@dataclass
+class Queued:
+    """A paired frame waiting for the worker."""
+
+    frame: Frame
+    arrival_mono_ns: int
+    forced: bool
+
+
+class InputGate:
+    """Pairs and checks the inputs and queues the frames for the worker (any thread; under the session lock).
+
+    Args:
+        config: the session's current config.
+        held: (keyframes kept, frame in the worker's hands) -- the room left for views mode.
+        wake: the session's condition (its lock guards the queue).
+    """
+
+    def __init__(self, config: Callable[[], SessionConfig], board: StatusBoard, held: Callable[[], tuple[int, int]],
+                 wake: threading.Condition, stop: threading.Event,
+                 topics: tuple[str, str, str] = ("image", "probe_mask", "camera_info")) -> None:
+        self._config = config
+        self._board = board
+        self._held = held
+        self._wake = wake
+        self._stop = stop
+        self.topics = topics
+        self.pairer = StampPairer(config().pairing, *topics)
+        self.queue: deque[Queued] = deque()
+        self.force_next = False
+
+    def offer(self, step: Callable[[StampPairer, int], PairingResult], now_ns: int | None = None) -> None:
+        """Run one pairing step (add a message, poll, flush) and queue the frames it releases."""
+        now = time.monotonic_ns() if now_ns is None else int(now_ns)
+        with self._wake:
+            result = step(self.pairer, now)
+            self._board.set_counter("dropped_unpaired", self.pairer.dropped_unpaired)
+            for problem in result.problems:
+                self._board.note_problem(problem)
+        for pair in result.ready:
+            self.accept(pair)
+        if result.problems:
+            self._board.publish(force=True)
+
+    def report(self, problem: InputProblem) -> None:
+        """Count and show a bad input (the status is published at once)."""
+        self._board.note_problem(problem)
+        self._board.publish(force=True)
+
+    def accept(self, pair: PairedInput) -> None:
+        """Convert and check a pair; a good frame goes to the queue."""
+        image_topic, mask_topic = self.topics[0], self.topics[1]
+        try:
+            frame = frame_from_pair(pair, image_topic, mask_topic)
+        except MessageConversionError as exc:
+            kind = ProblemKind.WRONG_ENCODING if "encoding" in str(exc) else ProblemKind.BAD_MESSAGE
+            topic = mask_topic if str(exc).startswith(mask_topic) else image_topic
+            self.report(InputProblem(kind, topic, pair.stamp, str(exc).split(": ", 1)[-1] + "; frame dropped"))
+            return
+        if not frame.mask.any():
+            self.report(InputProblem(ProblemKind.EMPTY_MASK, mask_topic, pair.stamp,
+                                     "mask has no probe pixels; frame dropped"))
+            return
+        self.admit(frame, time.monotonic_ns())
+
+    def admit(self, frame: Frame, arrival_ns: int) -> bool:
+        """Queue a frame by the drop policy; False when it was dropped."""
+        cfg = self._config()
+        with self._wake:
+            self._board.count("frames_paired")
+            forced, self.force_next = self.force_next, False
+            kept, busy = self._held()
+            if cfg.keyframe_mode == "views":
+                room = cfg.selection.max_keyframes - kept - len(self.queue) - busy
+                if room <= 0 and not cfg.block_when_full:
+                    self._board.count("dropped_keyframes_full")
+                    return False
+                capacity = max(1, cfg.selection.max_keyframes)
+            else:
+                if kept >= cfg.selection.max_keyframes:
+                    self._board.count("dropped_keyframes_full")
+                    return False
+                capacity = cfg.queue_size
+            if cfg.block_when_full:
+                while len(self.queue) >= capacity and not self._stop.is_set():
+                    self._wake.wait(0.05)
+            else:
+                while len(self.queue) >= capacity:
+                    # Latest wins: drop the oldest unforced frame (a forced one survives).
+                    victim = next((q for q in self.queue if not q.forced), self.queue[0])
+                    self.queue.remove(victim)
+                    self._board.count("dropped_queue_full")
+            self.queue.append(Queued(frame, arrival_ns, forced))
+            self._wake.notify_all()
+        return True
+
+    def clear(self) -> None:
+        """~/reset: drop what waits, pairing buffers included."""
+        with self._wake:
+            self.queue.clear()
+            self.pairer.clear()
+            self.force_next = False
+
+    def configure(self, config: SessionConfig) -> None:
+        self.pairer.config = config.pairing
+
+    def offer_image(self, msg: Any, now_ns: int | None = None) -> None:
+        self.offer(lambda pairer, now: pairer.add_image(msg, now), now_ns)
+
+    def offer_mask(self, msg: Any, now_ns: int | None = None) -> None:
+        self.offer(lambda pairer, now: pairer.add_mask(msg, now), now_ns)
+
+    def offer_camera_info(self, msg: Any, now_ns: int | None = None) -> None:
+        self._board.count("camera_infos_received")
+        self.offer(lambda pairer, now: pairer.add_camera_info(msg, now), now_ns)
