@@ -118,6 +118,7 @@ def replay(bag_path: str | os.PathLike, out_dir: str | os.PathLike, options: Rep
         save_render_scale=options.render_scale,
         render_period_s=30.0,
         mesh_period_s=60.0,
+        **_scene_settings(options),
     )
     config.validate()
     out = Path(out_dir)
@@ -155,35 +156,22 @@ def replay(bag_path: str | os.PathLike, out_dir: str | os.PathLike, options: Rep
             if status.registered == 0:
                 why = status.last_rejection or status.last_problem or "no frame passed keyframe selection"
                 raise RegistrationError(f"{bag_path}: no keyframe could be registered ({why})")
+            if options.scene_budget_s > 0:  # the node's ~/train_scene: the same scene worker, function and metrics
+                session.request_train_scene().result()
             ground_truth = read_capture_bag(bag_path, topics).ground_truth  # only now, only for evaluation
-            # With a scene stage to follow, renders/ come from it: the probe renders would be thrown away.
-            session.request_save(out, ground_truth=ground_truth, renders=options.scene_budget_s <= 0).result()
-            keyframes = session.registered_keyframes()
-            use_probe = options.scene_budget_s > 0 and options.scene_probe_depth
-            probe_depths = session.probe_depth_maps(keyframes, options.scene_downscale) if use_probe else None
-            use_joint = options.scene_budget_s > 0 and options.scene_joint
-            joint = session.joint_object(keyframes) if use_joint and len(keyframes) >= 2 else None
+            session.request_save(out, ground_truth=ground_truth).result()
         finally:
             session.stop(60.0)
-    if options.scene_budget_s > 0:
-        _scene_stage(out, keyframes, ground_truth, options, probe_depths, joint)
     return out
 
 
-def _scene_stage(out: Path, keyframes, ground_truth, options: ReplayOptions, probe_depths, joint) -> None:
-    """Scene branch on the estimated poses: renders/ replaced by its renders, metrics.json gains "scene"."""
-    from poseprobe_ros.core.scene.stage import SceneStageConfig, run_scene_stage
-    from poseprobe_ros.results import add_metrics_section
-
-    if len(keyframes) < 2:
-        raise RegistrationError(f"scene stage: needs at least 2 registered keyframes, have {len(keyframes)}")
-    cfg = SceneStageConfig(budget_s=options.scene_budget_s, downscale=options.scene_downscale, device=options.device,
-                           refine_poses=options.scene_refine_poses)
-    lines: list[str] = []
-    metrics, _ = run_scene_stage([f for f, _ in keyframes], [T for _, T in keyframes], out, cfg,
-                                 ground_truth=ground_truth, log=lines.append, probe_depths=probe_depths, joint=joint)
-    metrics["log"] = lines
-    add_metrics_section(out / "metrics.json", "scene", metrics, stage_s=metrics["wall_s"])
+def _scene_settings(options: ReplayOptions) -> dict:
+    """SessionConfig's scene_* fields from the --scene-* flags (none without a scene budget)."""
+    if options.scene_budget_s <= 0:
+        return {}
+    return {"scene_budget_s": options.scene_budget_s, "scene_downscale": options.scene_downscale,
+            "scene_refine_poses": options.scene_refine_poses, "scene_probe_depth": options.scene_probe_depth,
+            "scene_joint": options.scene_joint}
 
 
 def _input_error(problem: InputProblem) -> PoseProbeError:
