@@ -3,7 +3,7 @@
 The bag's image, probe_mask and camera_info messages go, in log-time order, into
 the same ProbeSession (pairing, keyframe buffer, worker) and the same publishing
 layer as the node; every published message is recorded into DIR/output.mcap, and
-the results folder (CONTRACT.md section 2) is written at the end. Ground truth is
+the results folder (docs/results_folder.md) is written at the end. Ground truth is
 read only after estimation and goes only to the evaluation.
 """
 from __future__ import annotations

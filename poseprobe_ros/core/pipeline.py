@@ -176,18 +176,21 @@ class PoseProbePipeline:
             if n_essential >= cfg.min_scene_conflict_matches and agree < cfg.min_scene_agreement * n_essential:
                 for k in (a, b):
                     conflicts[k].append(f"views {a}-{b}: {agree} of {n_essential} full-image matches agree")
-        coverage = min(self._hull_coverages(reg)) if len(reg) >= 2 else 0.0
+        # a contradiction undermines both views; the others are trusted only if enough of them remain consistent
+        clean = [k for k in reg if not conflicts[k]]
+        coverage = min(self._hull_coverages(clean)) if len(clean) >= 2 else 0.0
         self._trust, self._evidence = {}, {}
         for k in reg:
-            conf = 0.0 if conflicts[k] else view_confidence(len(reg), coverage, support[k], cfg)
+            conf = 0.0 if conflicts[k] else view_confidence(len(clean), coverage, support[k], cfg)
             if conflicts[k]:
                 why = "the full-image matches disagree with the pose (" + "; ".join(conflicts[k]) + ")"
-            elif len(reg) < cfg.min_views:
-                why = f"only {len(reg)} view(s) registered: a pair cannot vouch for itself, waiting for a third"
+            elif len(clean) < cfg.min_views:
+                why = (f"only {len(clean)} consistent view(s) of {len(reg)} registered: fewer than "
+                       f"{cfg.min_views} cannot vouch for each other")
             else:
-                why = f"{len(reg)} consistent views, hull coverage {coverage:.3f}, {support[k]} matches agree"
+                why = f"{len(clean)} consistent views, hull coverage {coverage:.3f}, {support[k]} matches agree"
             self._trust[k] = (conf, why)
-            self._evidence[k] = {"views": len(reg), "hull_coverage": round(coverage, 4), "support": support[k],
+            self._evidence[k] = {"views": len(clean), "hull_coverage": round(coverage, 4), "support": support[k],
                                  "conflicts": conflicts[k]}
 
     def trust_evidence(self) -> list[dict | None]:
