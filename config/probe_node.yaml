@@ -5,6 +5,7 @@ probe_node:
     keyframe_mode: "stream"  # 'stream' (select keyframes) or 'views' (every paired frame)
     max_keyframes: 6  # keyframes kept at most
     device: "cpu"  # 'cpu' or 'cuda' (fixed at start-up)
+    accept_confidence: 0.9  # a pose is published only at this confidence or above (fixed at start-up)
     probe_frame: "probe"  # frame_id of poses and the probe mesh
     output_dir: "poseprobe_results"  # folder ~/save writes the results into
     max_refine_steps: 30  # refinement steps after the latest keyframe; -1 = anytime, no end

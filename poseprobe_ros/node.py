@@ -67,6 +67,8 @@ PARAMETERS: dict[str, _Param] = {
     "keyframe_mode": _Param("session", "keyframe_mode", "'stream' (select keyframes) or 'views' (every paired frame)"),
     "max_keyframes": _Param("selection", "max_keyframes", "keyframes kept at most"),
     "device": _Param("session", "device", "'cpu' or 'cuda' (fixed at start-up)", read_only=True),
+    "accept_confidence": _Param("session", "accept_confidence",
+                                "a pose is published only at this confidence or above (fixed at start-up)", read_only=True),
     "probe_frame": _Param("session", "probe_frame", "frame_id of poses and the probe mesh"),
     "output_dir": _Param("node", "output_dir", "folder ~/save writes the results into"),
     "max_refine_steps": _Param("session", "max_refine_steps", "refinement steps after the latest keyframe; -1 = anytime, no end"),

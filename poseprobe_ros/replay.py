@@ -21,6 +21,7 @@ from msg_conventions.topics import CaptureTopics
 from poseprobe_ros.bagio import BagWriter, read_capture_bag, read_raw_bag
 from poseprobe_ros.bagio.source import message_decoder
 from poseprobe_ros.core.errors import BagError, ConfigError, MessageConversionError, PoseProbeError, RegistrationError
+from poseprobe_ros.core.init.trust import TrustConfig
 from poseprobe_ros.pairing import InputProblem, ProblemKind
 from poseprobe_ros.publishing import OUTPUT_TOPICS, MessageOutputs, resolve_topic
 from poseprobe_ros.session import ProbeSession, SessionConfig, SessionState
@@ -45,6 +46,8 @@ class ReplayOptions:
     """Keyframes kept at most."""
     device: str = "cpu"
     """'cpu' or 'cuda'."""
+    accept_confidence: float = TrustConfig.accept_confidence
+    """A view is reported registered only at this confidence or above (core/init/trust.py)."""
     render_scale: float = 1.0
     """renders/ at this fraction of each view's resolution."""
     progress: bool = True
@@ -116,6 +119,7 @@ def replay(bag_path: str | os.PathLike, out_dir: str | os.PathLike, options: Rep
     config = SessionConfig(
         keyframe_mode=mode,
         device=options.device,
+        accept_confidence=options.accept_confidence,
         max_refine_steps=options.max_refine_steps,
         block_when_full=options.rate is None,
         selection=KeyframeSelectionConfig(max_keyframes=options.max_keyframes),
@@ -254,6 +258,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-refine-steps", type=int, default=ReplayOptions.max_refine_steps)
     p.add_argument("--max-keyframes", type=int, default=ReplayOptions.max_keyframes)
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    p.add_argument("--accept-confidence", type=float, default=ReplayOptions.accept_confidence,
+                   help="a view is reported registered only at this confidence or above")
     p.add_argument("--render-scale", type=float, default=1.0, help="renders/ resolution / view resolution")
     p.add_argument("--scene-budget-s", type=float, default=0.0,
                    help="train the scene model this many seconds after the poses (0: off); renders/ then come from it")
@@ -313,6 +319,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         max_refine_steps=args.max_refine_steps,
         max_keyframes=args.max_keyframes,
         device=args.device,
+        accept_confidence=args.accept_confidence,
         render_scale=args.render_scale,
         progress=not args.no_progress,
         scene_budget_s=args.scene_budget_s,

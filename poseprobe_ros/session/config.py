@@ -8,6 +8,7 @@ from typing import Protocol
 import numpy as np
 
 from poseprobe_ros.core.errors import ConfigError
+from poseprobe_ros.core.init.trust import TrustConfig
 from poseprobe_ros.core.types import CameraIntrinsics, Stamp
 from poseprobe_ros.keyframes import KeyframeSelectionConfig
 from poseprobe_ros.pairing import PairingConfig
@@ -37,6 +38,8 @@ class SessionConfig:
     """'stream': select keyframes from a live stream; 'views': every paired frame is a keyframe."""
     device: str = "cpu"
     """Torch device of the pipeline: 'cpu' or 'cuda'."""
+    accept_confidence: float = TrustConfig.accept_confidence
+    """A keyframe's pose is published only at this confidence or above (core/init/trust.py)."""
     probe_frame: str = "probe"
     """frame_id of published poses, renders' poses and the probe mesh (the probe's centre)."""
     max_refine_steps: int = 30
@@ -88,6 +91,8 @@ class SessionConfig:
             raise ConfigError(f"keyframe_mode: {self.keyframe_mode!r}, expected one of {KEYFRAME_MODES}")
         if self.device not in DEVICES:
             raise ConfigError(f"device: {self.device!r}, expected one of {DEVICES}")
+        if not 0.0 <= self.accept_confidence <= 1.0:
+            raise ConfigError(f"accept_confidence: {self.accept_confidence}, expected 0-1")
         if not self.probe_frame:
             raise ConfigError("probe_frame: must not be empty")
         if self.selection.max_keyframes < 1:

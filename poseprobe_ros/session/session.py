@@ -31,9 +31,11 @@ from poseprobe_ros.session.worker import PipelineWorker
 
 def default_pipeline_factory(config: SessionConfig):
     """The real method: `core.pipeline.PoseProbePipeline` on `config.device`."""
+    from poseprobe_ros.core.init.trust import TrustConfig
     from poseprobe_ros.core.pipeline import PipelineConfig, PoseProbePipeline
 
-    return PoseProbePipeline(PipelineConfig(device=config.device))
+    trust = TrustConfig(accept_confidence=config.accept_confidence)
+    return PoseProbePipeline(PipelineConfig(device=config.device, trust=trust))
 
 
 class ProbeSession:

@@ -20,7 +20,7 @@ BAG = Path(__file__).resolve().parents[2] / "bags" / "synth_toy_3view.mcap"
 def test_wrong_match_sets_are_refused_with_a_reason():
     bag = read_capture_bag(BAG)
     run = estimate_capture(bag.frames, PipelineConfig(), max_steps=0)
-    assert run.estimates[0].registered  # mask alignment
+    assert run.pipeline.candidate_estimates()[0].registered  # mask alignment (held back while nothing confirms it)
     refused = [e for e in run.estimates if not e.registered]
     assert all(e.reason and e.T_probe_camera is None for e in refused)
     registered = [(e.stamp, e.T_probe_camera) for e in run.estimates if e.registered]
