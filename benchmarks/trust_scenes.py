@@ -169,7 +169,7 @@ def main(argv=None) -> int:
         apply_override(config, item)
     work = args.work_dir or Path(tempfile.mkdtemp(prefix="trust_scenes_"))
     work.mkdir(parents=True, exist_ok=True)
-    scenes = []
+    scenes, commit = [], _commit()  # the code that runs is the code at the start
     for seed in parse_seeds(args.seeds):
         capture_config = wide_capture_config(seed, args.views)
         bag_path = work / f"trust_{seed}_{args.views}view.mcap"
@@ -186,7 +186,7 @@ def main(argv=None) -> int:
         print(f"{seed} {describe(capture_config)['probe']:11s} {capture_config.scene.table_texture:10s} "
               f"{capture_config.scene.wall_style:7s} dist={int(capture_config.views.distortion)} "
               f"fill={capture_config.views.fill[0]:.2f}  {verdicts}  ({scenes[-1]['seconds']:.0f} s)", flush=True)
-        args.out.write_text(json.dumps({**run_header(), "commit": _commit(), "command": " ".join(sys.argv), "seeds": args.seeds,
+        args.out.write_text(json.dumps({**run_header(), "commit": commit, "command": " ".join(sys.argv), "seeds": args.seeds,
                                         "views_per_scene": args.views, "overrides": args.set,
                                         "summary": summarise(scenes), "scenes": scenes}, indent=1) + "\n")
     print(json.dumps(summarise(scenes)))

@@ -167,15 +167,27 @@ class PoseProbePipeline:
                      < cfg.epipolar_px).sum())
             support[p.i] += n
             support[p.j] += n
+        pair_agree: dict[frozenset, int] = {}
+        contradictions = []
         for (a, b), m in self._scene_matches.items():
             if a not in poses or b not in poses or len(m) < 8:
                 continue
             agree, n_essential = scene_agreement(poses[a], self._views[a].K, poses[b], self._views[b].K, m, cfg)
             support[a] += agree
             support[b] += agree
+            pair_agree[frozenset((a, b))] = agree
             if n_essential >= cfg.min_scene_conflict_matches and agree < cfg.min_scene_agreement * n_essential:
-                for k in (a, b):
-                    conflicts[k].append(f"views {a}-{b}: {agree} of {n_essential} full-image matches agree")
+                contradictions.append((a, b, agree, n_essential))
+        for a, b, agree, n_essential in contradictions:
+            # a weak contradiction (repeated texture fits an essential matrix too) gives way to a third view that
+            # both views agree with strongly through their own full-image matches
+            closed = [c for c in reg if c not in (a, b)
+                      and min(pair_agree.get(frozenset((a, c)), 0), pair_agree.get(frozenset((b, c)), 0))
+                      >= cfg.min_closing_matches]
+            if n_essential < cfg.min_closing_matches and closed:
+                continue
+            for k in (a, b):
+                conflicts[k].append(f"views {a}-{b}: {agree} of {n_essential} full-image matches agree")
         # a contradiction undermines both views; the others are trusted only if enough of them remain consistent
         clean = [k for k in reg if not conflicts[k]]
         coverage = min(self._hull_coverages(clean)) if len(clean) >= 2 else 0.0
@@ -450,7 +462,10 @@ class PoseProbePipeline:
             posed_view = PosedView(k, self._views[k].estimate.T_probe_camera, self._views[k].K)
             T, n = scene_relative_candidate(posed_view, self._scene_match(k, index), view.K, centre,
                                             self.config.pnp.min_support)
-            if T is None or worst_tangency_deg(T, view.silhouette, outlines) > self.config.pnp.max_tangency_deg:
+            if T is None:
+                continue
+            T = self._best_baseline_scale(T, posed_view.T_probe_camera[:3, 3], view.silhouette, outlines)
+            if worst_tangency_deg(T, view.silhouette, outlines) > self.config.pnp.max_tangency_deg:
                 continue
             if best is None or n > best[2]:
                 best = (k, T, n)
@@ -466,6 +481,19 @@ class PoseProbePipeline:
         n_probe = epipolar_support(T, view.K, pv, matches)
         return ViewEstimate(view.frame.stamp, True, T, f"registered by full-image matches with view {k} ({n} essential "
                             f"inliers, {n_probe} probe matches agree; probe alone: {why})", n, 0.0)
+
+    @staticmethod
+    def _best_baseline_scale(T: np.ndarray, C_posed: np.ndarray, silhouette: Silhouette, outlines) -> np.ndarray:
+        """The pose with its baseline to the posed view scaled (x0.5-2) to agree best with the other views'
+        silhouettes: the mask's centre fixes the scale only roughly, the other views' silhouettes depend on it."""
+        def scaled(f: float) -> np.ndarray:
+            out = T.copy()
+            out[:3, 3] = C_posed + f * (T[:3, 3] - C_posed)
+            return out
+
+        factors = np.geomspace(0.5, 2.0, 29)  # ties (one posed view: no dependence) keep the mask's scale
+        return scaled(min(factors, key=lambda f: (round(worst_tangency_deg(scaled(f), silhouette, outlines), 2),
+                                                  abs(np.log(f)))))
 
     # -- refinement -----------------------------------------------------------------------
     def pair_matches(self) -> list[PairMatches]:

@@ -38,6 +38,9 @@ class TrustConfig:
     counts as a conflict (fewer say too little)."""
     min_scene_agreement: float = 0.5
     """Share of those matches that must agree with the poses; below it the pair's views are not trusted."""
+    min_closing_matches: int = 100
+    """A contradiction from fewer matches than this is overruled by a third view with at least this many
+    full-image matches agreeing with each of the two (repeated textures fit wrong essential matrices)."""
     scene_registration: bool = True
     """A view with too few probe matches for PnP is posed from full-image matches (table and background), its
     baseline scaled by the probe, and then checked like any other."""
