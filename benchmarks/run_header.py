@@ -3,7 +3,20 @@ from __future__ import annotations
 
 import os
 import platform
+import subprocess
 import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def git_commit() -> str:
+    """The checkout's commit, with "+dirty" when tracked files have uncommitted changes: what produced the figures.
+    Call it when the run starts (the code that runs is the code loaded then)."""
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+
+    return git("rev-parse", "--short", "HEAD") + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
 
 
 def run_header(threads: int | None = None, load: bool = False) -> dict[str, str]:

@@ -26,6 +26,7 @@ from poseprobe_ros.core.config import PipelineConfig  # noqa: E402
 from poseprobe_ros.core.evaluation import evaluate_poses  # noqa: E402
 from poseprobe_ros.core.pipeline import estimate_capture  # noqa: E402
 from config_overrides import apply_override  # noqa: E402
+from run_header import git_commit  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -72,7 +73,7 @@ def main(argv=None) -> int:
         config.matcher.backend = args.matcher
     for item in args.set:
         apply_override(config, item)
-    rows = []
+    rows, commit = [], git_commit()
     print(f"{'bag':28s} {'views':>5s} {'reg':>4s} {'rot_um':>7s} {'tr_um':>7s} {'rot_pa':>7s} {'tr_pa':>7s} {'first_s':>7s} {'final_s':>7s}")
     for path in args.bags or default_bags():
         t0 = time.perf_counter()
@@ -89,7 +90,8 @@ def main(argv=None) -> int:
               f"{f(row['final_umeyama_trans_x100'])} {f(row['final_pair_anchored_rot_deg'])} "
               f"{f(row['final_pair_anchored_trans_x100'])} {row['first_pose_s']:7.1f} {row['final_pose_s']:7.1f}"
               f"   ({time.perf_counter() - t0:.0f} s)", flush=True)
-    out = {"machine": platform.platform(), "threads": torch.get_num_threads(), "max_steps": args.max_steps,
+    out = {"commit": commit, "command": " ".join(sys.argv),
+           "machine": platform.platform(), "threads": torch.get_num_threads(), "max_steps": args.max_steps,
            "matcher": config.matcher.backend, "overrides": args.set, "rows": rows}
     args.out.write_text(json.dumps(out, indent=2) + "\n")
     return 0

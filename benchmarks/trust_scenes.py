@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -39,7 +38,7 @@ from poseprobe_ros.synth.capture import CaptureConfig, make_capture, write_captu
 from poseprobe_ros.synth.scene import SceneConfig  # noqa: E402
 from poseprobe_ros.synth.views import ViewConfig  # noqa: E402
 from config_overrides import apply_override  # noqa: E402
-from run_header import run_header  # noqa: E402
+from run_header import git_commit, run_header  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RIGHT_DEG = 2.0
@@ -139,14 +138,6 @@ def summarise(scenes: list[dict]) -> dict:
                                    for k in ("right", "wrong", "refused", "alone")}}
 
 
-def _commit() -> str:
-    """The checkout's commit (with "+dirty" when it has uncommitted changes): what produced the figures."""
-    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True,
-                           text=True).stdout.strip()
-    return head + ("+dirty" if dirty else "")
-
-
 def parse_seeds(text: str) -> list[int]:
     out = []
     for part in text.split(","):
@@ -169,7 +160,7 @@ def main(argv=None) -> int:
         apply_override(config, item)
     work = args.work_dir or Path(tempfile.mkdtemp(prefix="trust_scenes_"))
     work.mkdir(parents=True, exist_ok=True)
-    scenes, commit = [], _commit()  # the code that runs is the code at the start
+    scenes, commit = [], git_commit()
     for seed in parse_seeds(args.seeds):
         capture_config = wide_capture_config(seed, args.views)
         bag_path = work / f"trust_{seed}_{args.views}view.mcap"
