@@ -80,12 +80,22 @@ def test_scheduler_stream_mode_takes_frames_once_per_period_while_refining():
 def test_scheduler_sync_publishes_new_and_moved_poses_only():
     s = KeyframeScheduler(Holder())
     s.keyframes = [KeyframeRecord(i, frame(i), 0, None) for i in range(3)]
-    first = s.sync([estimate(0), estimate(1), estimate(2, registered=False)], refined=False, iteration=0, now_ns=10**9)
-    assert [p.index for p in first] == [0, 1] and not any(p.refined for p in first)
-    moved = s.sync([estimate(0), estimate(1, x=0.1)], refined=True, iteration=4, now_ns=2 * 10**9)
-    assert [(p.index, p.refined, p.iteration) for p in moved] == [(1, True, 4)]
+    first, withdrawn = s.sync([estimate(0), estimate(1), estimate(2, registered=False)], refined=False, iteration=0,
+                              now_ns=10**9)
+    assert [p.index for p in first] == [0, 1] and not any(p.refined for p in first) and not withdrawn
+    moved, withdrawn = s.sync([estimate(0), estimate(1, x=0.1)], refined=True, iteration=4, now_ns=2 * 10**9)
+    assert [(p.index, p.refined, p.iteration) for p in moved] == [(1, True, 4)] and not withdrawn
     assert s.keyframes[1].refined_s == 2.0 and s.keyframes[0].refined_s is None
     assert [p.index for p in s.published(4)] == [0, 1] and len(s.registered_keyframes()) == 2
+
+
+def test_scheduler_sync_withdraws_a_pose_no_longer_trusted():
+    s = KeyframeScheduler(Holder())
+    s.keyframes = [KeyframeRecord(i, frame(i), 0, None) for i in range(2)]
+    s.sync([estimate(0), estimate(1)], refined=False, iteration=0, now_ns=10**9)
+    changed, withdrawn = s.sync([estimate(0), estimate(1, registered=False)], refined=True, iteration=1, now_ns=2 * 10**9)
+    assert changed == [] and withdrawn
+    assert [p.index for p in s.published(1)] == [0]
 
 
 # ---- commands: a fake executor ----------------------------------------------------------------

@@ -35,11 +35,11 @@ class OutputPublisher:
         self.mesh_dirty = False
 
     def poses(self, estimates: list, refined: bool) -> None:
-        """Publish every keyframe pose that is new or moved, then the whole array if any did."""
-        changed = self._scheduler.sync(estimates, refined, self._board.fields.iteration)
+        """Publish every keyframe pose that is new or moved, then the whole array if any did or one was withdrawn."""
+        changed, withdrawn = self._scheduler.sync(estimates, refined, self._board.fields.iteration)
         for pose in changed:
             self._outputs.publish_pose(pose)
-        if changed:
+        if changed or withdrawn:
             self.keyframe_poses()
 
     def keyframe_poses(self) -> None:

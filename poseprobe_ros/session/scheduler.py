@@ -155,18 +155,23 @@ class KeyframeScheduler:
         return [(k.frame, np.asarray(k.estimate.T_probe_camera, dtype=np.float64)) for k in self.keyframes
                 if _registered(k)]
 
-    def sync(self, estimates: list, refined: bool, iteration: int, now_ns: int | None = None) -> list[KeyframePose]:
-        """Take the pipeline's estimates; the poses that are new or moved (to publish), latencies recorded."""
+    def sync(self, estimates: list, refined: bool, iteration: int,
+             now_ns: int | None = None) -> tuple[list[KeyframePose], bool]:
+        """Take the pipeline's estimates: the poses that are new or moved (to publish), and whether a published
+        pose was withdrawn (its view is no longer trusted); latencies recorded."""
         cfg = self._config()
         now_ns = time.monotonic_ns() if now_ns is None else now_ns
         by_stamp = {e.stamp: e for e in estimates}
         changed: list[KeyframePose] = []
+        withdrawn = False
         for kf in self.keyframes:
             est = by_stamp.get(kf.frame.stamp)
             if est is None:
                 continue
             kf.estimate = est
             if not est.registered or est.T_probe_camera is None:
+                withdrawn |= kf.published_T is not None
+                kf.published_T = None
                 continue
             T = np.asarray(est.T_probe_camera, dtype=np.float64)
             if not pose_moved(kf.published_T, T, cfg.pose_change_deg, cfg.pose_change_rel):
@@ -180,7 +185,7 @@ class KeyframeScheduler:
                 kf.refined_s = elapsed
             changed.append(KeyframePose(kf.index, kf.frame.stamp, T, kf.frame.frame_id, refined and was_published,
                                         iteration))
-        return changed
+        return changed, withdrawn
 
     def published(self, iteration: int) -> list[KeyframePose]:
         """Every keyframe pose published so far (~/keyframe_poses)."""
