@@ -37,11 +37,6 @@ class PnPConfig:
     (< 1.5 px) and triangulate in front of both cameras; weaker views wait for more posed neighbours.
     Measured: a view of synth_can_6view registered 178 deg wrong from 13 PnP inliers; right poses of
     the bundled bags have 88-1300."""
-    max_candidate_disagreement_deg: float = 2.0
-    """PnP and relative-pose candidates further apart than this (rotation), which explain the matches about
-    equally well (within decisive_support_ratio), leave the view unregistered for now instead of one being picked."""
-    decisive_support_ratio: float = 1.25
-    """How many times more matches one candidate must explain than the other to win a disagreement."""
     max_tangency_deg: float = 3.0
     """Silhouette check (init/silhouette.py): a candidate pose off the posed views' silhouettes by more
     than this gives way to the other candidate, and a view still off by more after its bundle

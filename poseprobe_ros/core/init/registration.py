@@ -139,15 +139,7 @@ def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, 
             if cand is not None and tangency_deg(cand) <= cfg.max_tangency_deg:
                 n_rel = epipolar_support(cand, K_new, posed, matches)
                 n_pnp = epipolar_support(res.T_probe_camera, K_new, posed, matches) if pnp_consistent else 0
-                apart = se3.rotation_angle_deg(cand[:3, :3], res.T_probe_camera[:3, :3]) if pnp_consistent else 0.0
-                if (min(n_rel, n_pnp) >= min_support and apart > cfg.max_candidate_disagreement_deg
-                        and max(n_rel, n_pnp) < cfg.decisive_support_ratio * min(n_rel, n_pnp)):
-                    # two poses the matches explain about equally well (a small probe leaves rotation against
-                    # translation loose): neither is picked; more posed views may decide
-                    res.ok = False
-                    res.reason = (f"ambiguous: PnP and the relative pose differ by {apart:.1f} deg and explain "
-                                  f"{n_pnp} vs {n_rel} matches; waiting for more posed views")
-                elif n_rel > n_pnp and n_rel >= min_support:
+                if n_rel > n_pnp and n_rel >= min_support:
                     why = "" if pnp_consistent else f"; PnP alone: {res.reason}"
                     if res.ok and not pnp_consistent:
                         why = f"; PnP pose off the silhouettes by {pnp_tangency:.1f} deg"
