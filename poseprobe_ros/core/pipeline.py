@@ -28,7 +28,7 @@ from .geometry.epipolar import sampson_px
 from .init.registration import (PosedView, epipolar_support, essential_inliers, lift_pixels, register_view,
                                 scene_relative_candidate)
 from .init.silhouette import Silhouette, silhouette_outline, worst_tangency_deg
-from .init.trust import pose_support, scene_agreement, view_confidence
+from .init.trust import scene_agreement, view_confidence
 from .init.visual_hull import HullView, hull_coverages
 from .optim.bundle_adjust import bundle_adjust
 from .probe.mesh import extract_mesh
@@ -163,8 +163,8 @@ class PoseProbePipeline:
         support = {k: 0 for k in reg}
         conflicts: dict[int, list[str]] = {k: [] for k in reg}
         for p in self.pair_matches():
-            n = pose_support(poses[p.i], self._views[p.i].K, poses[p.j], self._views[p.j].K,
-                             Matches(p.uv_i, p.uv_j, p.confidence), cfg)
+            n = int((sampson_px(poses[p.i], self._views[p.i].K, poses[p.j], self._views[p.j].K, p.uv_i, p.uv_j)
+                     < cfg.epipolar_px).sum())
             support[p.i] += n
             support[p.j] += n
         pair_agree: dict[frozenset, int] = {}
@@ -172,9 +172,9 @@ class PoseProbePipeline:
         for (a, b), m in self._scene_matches.items():
             if a not in poses or b not in poses or len(m) < 8:
                 continue
-            agree, n_essential, off = scene_agreement(poses[a], self._views[a].K, poses[b], self._views[b].K, m, cfg)
-            support[a] += off
-            support[b] += off
+            agree, n_essential = scene_agreement(poses[a], self._views[a].K, poses[b], self._views[b].K, m, cfg)
+            support[a] += agree
+            support[b] += agree
             pair_agree[frozenset((a, b))] = agree
             if n_essential >= cfg.min_scene_conflict_matches and agree < cfg.min_scene_agreement * n_essential:
                 contradictions.append((a, b, agree, n_essential))

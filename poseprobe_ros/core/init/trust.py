@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from ..geometry.epipolar import sampson_px
@@ -31,8 +30,7 @@ class TrustConfig:
     min_views: int = 3
     """Views that must agree (visual hull) before any of them is trusted: a pair cannot vouch for itself."""
     full_support: int = 150
-    """Matches (probe and full-image, off each pair's dominant plane) agreeing with a view's pose at which its
-    match evidence counts in full."""
+    """Matches (probe and full-image) agreeing with a view's pose at which its match evidence counts in full."""
     epipolar_px: float = 2.0
     """A match agrees with a pair of poses when its Sampson distance under them is below this (pixels)."""
     min_scene_conflict_matches: int = 20
@@ -66,29 +64,10 @@ def view_confidence(n_consistent: int, hull_coverage: float, support: int, confi
     return float(np.clip(0.6 + 0.4 * min(hull_term, match_term), 0.0, 1.0)) if margin >= 0 else 0.5 * hull_term
 
 
-def off_plane(uv_a: np.ndarray, uv_b: np.ndarray, px: float = 3.0) -> np.ndarray:
-    """[N] bool: matches the pair's dominant homography does not explain. Matches on one plane (a box's face, the
-    table) fit a whole family of relative poses, so only the others are evidence for a pose's rotation."""
-    if len(uv_a) < 8:
-        return np.zeros(len(uv_a), bool)
-    H, inliers = cv2.findHomography(uv_a.astype(np.float64), uv_b.astype(np.float64), cv2.RANSAC, px)
-    if H is None:
-        return np.ones(len(uv_a), bool)
-    return ~inliers.ravel().astype(bool)
-
-
-def pose_support(T_a: np.ndarray, K_a: np.ndarray, T_b: np.ndarray, K_b: np.ndarray, matches: Matches,
-                 config: TrustConfig) -> int:
-    """Matches off the pair's dominant plane that agree with the poses: what a pose's matches vouch for."""
-    agree = sampson_px(T_a, K_a, T_b, K_b, matches.uv_a, matches.uv_b) < config.epipolar_px
-    return int((agree & off_plane(matches.uv_a, matches.uv_b)).sum())
-
-
 def scene_agreement(T_a: np.ndarray, K_a: np.ndarray, T_b: np.ndarray, K_b: np.ndarray, matches: Matches,
-                    config: TrustConfig) -> tuple[int, int, int]:
-    """(matches that fit their own essential matrix and agree with the poses, matches that fit it, the agreeing
-    ones off the dominant plane): full-image matches are independent of the probe's shape, so a pose they
-    contradict is not trusted."""
+                    config: TrustConfig) -> tuple[int, int]:
+    """(matches that fit their own essential matrix and agree with the poses, matches that fit it): full-image
+    matches are independent of the probe's shape, so a pose they contradict is not trusted."""
     fits = essential_inliers(matches.uv_a, K_a, matches.uv_b, K_b)
     agree = sampson_px(T_a, K_a, T_b, K_b, matches.uv_a, matches.uv_b) < config.epipolar_px
-    return int((fits & agree).sum()), int(fits.sum()), int((fits & agree & off_plane(matches.uv_a, matches.uv_b)).sum())
+    return int((fits & agree).sum()), int(fits.sum())

@@ -6,7 +6,7 @@ from poseprobe_ros.core.geometry.camera import project
 from poseprobe_ros.synth.views import look_at
 from poseprobe_ros.core.init.matching import Matches
 from poseprobe_ros.core.init.registration import PosedView, scene_relative_candidate
-from poseprobe_ros.core.init.trust import TrustConfig, pose_support, scene_agreement, view_confidence
+from poseprobe_ros.core.init.trust import TrustConfig, scene_agreement, view_confidence
 
 K = np.array([[450.0, 0, 240], [0, 450.0, 180], [0, 0, 1]])
 
@@ -46,17 +46,9 @@ def test_scene_relative_candidate_recovers_the_pose_with_the_probe_scale():
 
 def test_full_image_matches_expose_a_wrong_pose():
     T_a, T_b, m = _scene(1)
-    agree, fits, _ = scene_agreement(T_a, K, T_b, K, m, TrustConfig())
+    agree, fits = scene_agreement(T_a, K, T_b, K, m, TrustConfig())
     assert fits > 0.9 * len(m) and agree == fits
     wrong = T_b.copy()
     wrong[:3, :3] = wrong[:3, :3] @ np.array([[0, -1.0, 0], [1, 0, 0], [0, 0, 1]])  # a quarter turn
-    agree, fits, _ = scene_agreement(T_a, K, wrong, K, m, TrustConfig())
+    agree, fits = scene_agreement(T_a, K, wrong, K, m, TrustConfig())
     assert agree < 0.1 * fits
-
-
-def test_matches_on_one_plane_vouch_for_nothing():
-    T_a, T_b, m = _scene(2)
-    plane = Matches(*[project(np.c_[np.random.default_rng(3).uniform(-4, 4, (200, 2)), np.zeros(200)], T, K)[0]
-                      for T in (T_a, T_b)], np.ones(200))
-    assert pose_support(T_a, K, T_b, K, plane, TrustConfig()) < 10
-    assert pose_support(T_a, K, T_b, K, m, TrustConfig()) > 0.5 * len(m)
