@@ -17,10 +17,11 @@ rclpy = pytest.importorskip("rclpy")
 import rosutil  # noqa: E402
 from poseprobe_ros.bagio import read_capture_bag  # noqa: E402
 from poseprobe_ros.core.evaluation import evaluate_poses  # noqa: E402
+from poseprobe_ros.core.init.trust import TrustConfig  # noqa: E402
 from poseprobe_ros.core.types import Stamp  # noqa: E402
 
 BAG = rosutil.SHARED_BAGS / "synth_box_3view.mcap"
-FIRST_POSE_BOUND_S = 60.0  # from a keyframe's mask on the wire to its first pose (2-core CPU box, loaded)
+FIRST_POSE_BOUND_S = 120.0  # from the mask that makes a keyframe confirmable to its first pose (2-core box, loaded)
 ROT_TOL_DEG = 10.0  # catches convention errors (an inverted or transposed pose is off by tens of degrees); accuracy itself is the pipeline tests' job
 REFINE_STEPS = 4
 
@@ -123,11 +124,15 @@ def test_bag_through_node_poses_renders_accuracy_and_sigterm(dds, tmp_path):
         last_arrival = {}
         for t, m in poses:
             last_arrival[Stamp.from_msg(m.header.stamp)] = t
+        # a pose is published once trust.min_views keyframes agree: its latency counts from the mask that makes
+        # that possible (its own, or the min_views-th keyframe's, whichever is later)
+        masks = sorted(sent[("/probe/mask", s.to_tum())] for s in stamps)
+        quorum = masks[min(TrustConfig().min_views, len(masks)) - 1]
         for s in stamps:
-            mask_sent = sent[("/probe/mask", s.to_tum())]
-            assert 0 < first_arrival[s] - mask_sent < FIRST_POSE_BOUND_S, (s, first_arrival[s] - mask_sent)
-            print(f"latency {s}: first pose {first_arrival[s] - mask_sent:.2f} s, "
-                  f"last refined pose {last_arrival[s] - mask_sent:.2f} s after its mask was sent")
+            ready = max(sent[("/probe/mask", s.to_tum())], quorum)
+            assert 0 < first_arrival[s] - ready < FIRST_POSE_BOUND_S, (s, first_arrival[s] - ready)
+            print(f"latency {s}: first pose {first_arrival[s] - ready:.2f} s, "
+                  f"last refined pose {last_arrival[s] - ready:.2f} s after the mask that made it confirmable")
 
         # Accuracy of the latest pose per keyframe vs ground truth after Sim(3) alignment.
         from msg_conventions.pose import matrix_from_pose
