@@ -8,10 +8,12 @@ identical `header.stamp`.
 """
 from __future__ import annotations
 
+import heapq
 import json
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Iterable, Iterator
 
 import numpy as np
 
@@ -140,30 +142,46 @@ def make_capture(config: CaptureConfig) -> SynthCapture:
     return SynthCapture(config=config, scene=scene, camera=camera, views=views)
 
 
-def write_capture_bag(capture: SynthCapture, path: str | Path, compression: str = "zstd") -> Path:
-    """Write the capture as a capture-bag MCAP (docs/bag_format.md); returns the path."""
+Record = tuple  # (topic, msgtype, message or CDR bytes, log_time_ns)
+
+
+def capture_records(capture: SynthCapture) -> Iterator[Record]:
+    """The capture's messages as (topic, msgtype, message, log_time_ns), in writing order."""
+    for v in capture.views:
+        ns = stamp_to_ns(v.stamp)
+        info = camera_info_from_intrinsics(capture.camera, v.stamp, OPTICAL_FRAME)
+        pose = pose_stamped_from_matrix(v.T_world_camera, v.stamp, WORLD_FRAME)
+        image = image_from_array(v.image.rgb, "rgb8", v.stamp, OPTICAL_FRAME)
+        if v.role == "train":
+            yield "/camera/image_raw", "sensor_msgs/msg/Image", image, ns
+            yield "/camera/camera_info", "sensor_msgs/msg/CameraInfo", info, ns
+            # the mask arrives a little later, as a segmentation node's output would
+            mask = image_from_array(v.image.mask, "mono8", v.stamp, OPTICAL_FRAME)
+            yield "/probe/mask", "sensor_msgs/msg/Image", mask, ns + 3_000_000
+            yield "/ground_truth/camera_pose", "geometry_msgs/msg/PoseStamped", pose, ns
+        else:
+            yield "/eval/image_raw", "sensor_msgs/msg/Image", image, ns
+            yield "/eval/camera_info", "sensor_msgs/msg/CameraInfo", info, ns
+            yield "/eval/camera_pose", "geometry_msgs/msg/PoseStamped", pose, ns
+
+
+def write_records(path: str | Path, records: Iterable[Record], extra: Iterable[Record] = (),
+                  compression: str = "zstd") -> Path:
+    """Write `records` to an MCAP capture bag, `extra` (sorted by time) merged in by log time."""
     from poseprobe_ros.bagio.writer import BagWriter
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with BagWriter(path, compression=compression) as bag:
-        for v in capture.views:
-            ns = stamp_to_ns(v.stamp)
-            info = camera_info_from_intrinsics(capture.camera, v.stamp, OPTICAL_FRAME)
-            pose = pose_stamped_from_matrix(v.T_world_camera, v.stamp, WORLD_FRAME)
-            image = image_from_array(v.image.rgb, "rgb8", v.stamp, OPTICAL_FRAME)
-            if v.role == "train":
-                bag.write("/camera/image_raw", "sensor_msgs/msg/Image", image, ns)
-                bag.write("/camera/camera_info", "sensor_msgs/msg/CameraInfo", info, ns)
-                # the mask arrives a little later, as a segmentation node's output would
-                mask = image_from_array(v.image.mask, "mono8", v.stamp, OPTICAL_FRAME)
-                bag.write("/probe/mask", "sensor_msgs/msg/Image", mask, ns + 3_000_000)
-                bag.write("/ground_truth/camera_pose", "geometry_msgs/msg/PoseStamped", pose, ns)
-            else:
-                bag.write("/eval/image_raw", "sensor_msgs/msg/Image", image, ns)
-                bag.write("/eval/camera_info", "sensor_msgs/msg/CameraInfo", info, ns)
-                bag.write("/eval/camera_pose", "geometry_msgs/msg/PoseStamped", pose, ns)
+        for topic, msgtype, message, ns in heapq.merge(records, extra, key=lambda r: r[3]):
+            bag.write(topic, msgtype, message, ns)
     return path
+
+
+def write_capture_bag(capture: SynthCapture, path: str | Path, compression: str = "zstd",
+                      extra: Iterable[Record] = ()) -> Path:
+    """Write the capture as a capture-bag MCAP (docs/bag_format.md), plus `extra` records; returns the path."""
+    return write_records(path, capture_records(capture), extra, compression)
 
 
 def _pose_dict(T: np.ndarray) -> dict:

@@ -5,6 +5,7 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -24,12 +25,11 @@ PRESETS: dict[str, dict] = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="make_synthetic_bags", description=__doc__)
+def add_scene_arguments(p: argparse.ArgumentParser) -> None:
+    """The scene and camera flags (shared with `make_arm_bags`)."""
     p.add_argument("--out", type=Path, default=Path("bags"), help="output folder (default: bags/)")
     p.add_argument("--kind", choices=PROBE_KINDS, default="box", help="probe shape")
     p.add_argument("--views", type=int, default=3, help="training views of a views bag")
-    p.add_argument("--sweep", type=int, default=0, metavar="N", help="write a sweep bag of N frames instead")
     p.add_argument("--eval", dest="n_eval", type=int, default=3, help="held-out /eval views (0 = none)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--width", type=int, default=480)
@@ -41,8 +41,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="range of the camera elevation above the table (deg)")
     p.add_argument("--distractors", type=int, nargs=2, default=(2, 4), metavar=("LO", "HI"))
     p.add_argument("--no-shadows", action="store_true")
-    p.add_argument("--name", help="bag file stem (default synth_<kind>_<N>view / synth_<kind>_sweep)")
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="make_synthetic_bags", description=__doc__)
+    add_scene_arguments(p)
+    p.add_argument("--sweep", type=int, default=0, metavar="N", help="write a sweep bag of N frames instead")
+    p.add_argument("--name", help="bag file stem (default synth_<kind>_<N>view / synth_<kind>_sweep)")
     p.add_argument("--contact", action="store_true", help="also write <name>_contact.jpg (thumbnails)")
     p.add_argument("--preset", choices=sorted(PRESETS), help="one of the committed bags (overrides the scene flags)")
     p.add_argument("--all", action="store_true", help="regenerate every committed bag into --out")
@@ -99,24 +105,33 @@ def _preset_args(parser: argparse.ArgumentParser, name: str, out: Path) -> argpa
     return parser.parse_args(argv)
 
 
+def run_reporting_errors(prog: str, job: Callable[[], None]) -> int:
+    """Run a CLI's job: 0, or 1 with the PoseProbeError as one line on stderr (bad input is said, not raised)."""
+    try:
+        job()
+    except PoseProbeError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    args.out.mkdir(parents=True, exist_ok=True)
+    jobs: list[tuple[str, argparse.Namespace]]
+    if args.all or args.preset:
+        names = sorted(PRESETS) if args.all else [args.preset]
+        jobs = [(n, _preset_args(parser, n, args.out)) for n in names]
+    else:
+        default = f"synth_{args.kind}_sweep" if args.sweep else f"synth_{args.kind}_{args.views}view"
+        jobs = [(args.name or default, args)]
+    for name, a in jobs:
+        print(generate(config_from_args(a), args.out, name, args.compression, args.contact), flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        args.out.mkdir(parents=True, exist_ok=True)
-        jobs: list[tuple[str, argparse.Namespace]]
-        if args.all or args.preset:
-            names = sorted(PRESETS) if args.all else [args.preset]
-            jobs = [(n, _preset_args(parser, n, args.out)) for n in names]
-        else:
-            default = f"synth_{args.kind}_sweep" if args.sweep else f"synth_{args.kind}_{args.views}view"
-            jobs = [(args.name or default, args)]
-        for name, a in jobs:
-            print(generate(config_from_args(a), args.out, name, args.compression, args.contact), flush=True)
-    except PoseProbeError as exc:
-        print(f"make_synthetic_bags: {exc}", file=sys.stderr)
-        return 1
-    return 0
+    return run_reporting_errors("make_synthetic_bags", lambda: _run(parser, args))
 
 
 if __name__ == "__main__":
