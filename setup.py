@@ -25,6 +25,7 @@ setup(
             "probe_node = poseprobe_ros.node:main",
             "replay_bag = poseprobe_ros.replay:main",
             "make_synthetic_bags = poseprobe_ros.synth.cli:main",
+            "make_arm_bags = poseprobe_ros.synth.arm_cli:main",
         ],
     },
 )
