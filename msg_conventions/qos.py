@@ -42,6 +42,8 @@ SENSOR_DATA = QosSpec(history="keep_last", depth=5, reliability="best_effort", d
 LATCHED = QosSpec(history="keep_last", depth=1, reliability="reliable", durability="transient_local")
 # Results (keyframe poses, renders): reliable, late joiners get the last ten.
 RESULTS = QosSpec(history="keep_last", depth=10, reliability="reliable", durability="transient_local")
+# The arm's flange poses: reliable, deep enough for a 500 Hz stream between two spins of the node.
+ARM_STREAM = QosSpec(history="keep_last", depth=100, reliability="reliable", durability="volatile")
 # The rclpy default for a publisher (what `ros2 bag record` shows for an ordinary topic).
 RELIABLE = QosSpec(history="keep_last", depth=10, reliability="reliable", durability="volatile")
 

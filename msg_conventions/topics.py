@@ -12,6 +12,8 @@ GROUND_TRUTH_POSE = "/ground_truth/camera_pose"
 EVAL_IMAGE = "/eval/image_raw"
 EVAL_POSE = "/eval/camera_pose"
 EVAL_CAMERA_INFO = "/eval/camera_info"
+# Arm cell (CONTRACT.md section 3): T_base_flange, exact per image or a stream.
+ARM_POSE = "/arm/flange_pose"
 
 # Node (relative names: the node subscribes to `image`, `camera_info`, `probe_mask` so a
 # namespace or remap places them; `~/` names are private to the node).
@@ -30,6 +32,10 @@ SRV_RESET = "~/reset"
 SRV_SAVE = "~/save"
 SRV_ADD_KEYFRAME = "~/add_keyframe"
 SRV_TRAIN_SCENE = "~/train_scene"
+# Arm cell outputs (latched): T_flange_camera, T_base_probe, every keyframe's T_base_camera.
+HAND_EYE = "~/hand_eye"
+PROBE_POSE = "~/probe_pose"
+KEYFRAME_POSES_BASE = "~/keyframe_poses_base"
 
 # Message types of the capture topics (full rosbag2 names).
 IMAGE_TYPE = "sensor_msgs/msg/Image"
@@ -55,6 +61,8 @@ class CaptureTopics:
     """T_world_camera of each held-out image (evaluation only)."""
     eval_camera_info: str = EVAL_CAMERA_INFO
     """Intrinsics of each held-out image; the training intrinsics apply where absent."""
+    arm_pose: str = ARM_POSE
+    """T_base_flange (geometry_msgs/msg/PoseStamped), when the capture comes from an arm cell."""
 
     def evaluation_topics(self) -> tuple[str, ...]:
         """Topics whose content must only ever reach CaptureBag.ground_truth."""

@@ -10,7 +10,7 @@ own. Parameters are declared with defaults and validated on set.
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import rclpy
@@ -30,7 +30,7 @@ from visualization_msgs.msg import Marker
 from msg_conventions import topics
 from msg_conventions.fields import fill_message
 from msg_conventions.pose import matrix_from_pose_stamped
-from msg_conventions.qos import LATCHED, RELIABLE, to_rclpy
+from msg_conventions.qos import ARM_STREAM, LATCHED, RELIABLE, to_rclpy
 from poseprobe_ros.core.errors import ConfigError, MessageConversionError, PoseProbeError
 from poseprobe_ros.core.types import Stamp
 from poseprobe_ros.keyframes import KeyframeSelectionConfig
@@ -52,7 +52,7 @@ _MSG_CLASSES = {
 
 @dataclass(frozen=True)
 class _Param:
-    section: str  # "session", "selection", "pairing" or "node"
+    section: str  # "session", "selection", "pairing", "arm", "arm_track" or "node"
     field: str
     description: str
     read_only: bool = False
@@ -96,8 +96,15 @@ PARAMETERS: dict[str, _Param] = {
     "camera_info_timeout_s": _Param("pairing", "camera_info_timeout_s",
                                     "an image + mask pair with no camera_info at all is dropped after this"),
     "diagnostics_period_s": _Param("node", "diagnostics_period_s", "period of /diagnostics", read_only=True),
+    "arm_pose_topic": _Param("node", "arm_pose_topic", "T_base_flange (PoseStamped) of the arm cell (fixed at start-up)",
+                             read_only=True),
+    "flange_frame": _Param("session", "flange_frame", "frame_id of ~/hand_eye (T_flange_camera)"),
+    "arm_gap_periods": _Param("arm_track", "gap_periods", "an image in a flange-pose gap longer than this many "
+                                                          "periods gets no arm pose"),
+    "arm_rot_sigma_deg": _Param("arm", "arm_rot_sigma_deg", "the arm's rotation accuracy (prior of the refinement)"),
+    "arm_trans_sigma_mm": _Param("arm", "arm_trans_sigma_mm", "the arm's translation accuracy (prior of the refinement)"),
 }
-_NODE_DEFAULTS = {"output_dir": "poseprobe_results", "diagnostics_period_s": 1.0}
+_NODE_DEFAULTS = {"output_dir": "poseprobe_results", "diagnostics_period_s": 1.0, "arm_pose_topic": topics.ARM_POSE}
 
 
 def _default(param: _Param) -> Any:
@@ -105,22 +112,25 @@ def _default(param: _Param) -> Any:
         "session": _SESSION_DEFAULTS,
         "selection": _SELECTION_DEFAULTS,
         "pairing": _PAIRING_DEFAULTS,
+        "arm": _SESSION_DEFAULTS.arm,
+        "arm_track": _SESSION_DEFAULTS.arm_track,
     }.get(param.section)
     return _NODE_DEFAULTS[param.field] if source is None else getattr(source, param.field)
 
 
 def config_from_values(values: dict[str, Any]) -> SessionConfig:
     """SessionConfig from parameter values (validated; ConfigError names the parameter)."""
-    session, selection, pairing = {}, {}, {}
+    sections: dict[str, dict] = {"session": {}, "selection": {}, "pairing": {}, "arm": {}, "arm_track": {}}
     for name, value in values.items():
         param = PARAMETERS[name]
-        target = {"session": session, "selection": selection, "pairing": pairing}.get(param.section)
-        if target is not None:
-            target[param.field] = value
+        if param.section in sections:
+            sections[param.section][param.field] = value
     config = SessionConfig(
-        **session,
-        selection=KeyframeSelectionConfig(**selection),
-        pairing=PairingConfig(**pairing),
+        **sections["session"],
+        selection=KeyframeSelectionConfig(**sections["selection"]),
+        pairing=PairingConfig(**sections["pairing"]),
+        arm=replace(_SESSION_DEFAULTS.arm, **sections["arm"]),
+        arm_track=replace(_SESSION_DEFAULTS.arm_track, **sections["arm_track"]),
     )
     config.validate()
     return config
@@ -163,6 +173,7 @@ class ProbeNode(Node):
                 self.resolve_topic_name(topics.NODE_PROBE_MASK),
                 self.resolve_topic_name(topics.NODE_CAMERA_INFO),
             ),
+            arm_topic=self.resolve_topic_name(str(self._values["arm_pose_topic"])),
             **kwargs,
         )
         overrides = QoSOverridingOptions.with_default_policies
@@ -185,6 +196,11 @@ class ProbeNode(Node):
         self._latched_info_sub = None  # created once a transient-local camera_info publisher shows up
         self.create_subscription(
             PoseStamped, topics.RENDER_POSE, self._on_render_pose, 10, callback_group=self._worker_group
+        )
+        # The arm's flange poses: reliable, deep enough for a 500 Hz stream between two spins.
+        self.create_subscription(
+            PoseStamped, str(self._values["arm_pose_topic"]), self.session.offer_flange_pose,
+            to_rclpy(ARM_STREAM), callback_group=self._input_group, qos_overriding_options=overrides(),
         )
         self.create_service(Trigger, topics.SRV_RESET, self._on_reset, callback_group=self._worker_group)
         self.create_service(Trigger, topics.SRV_SAVE, self._on_save, callback_group=self._worker_group)
@@ -332,9 +348,12 @@ class ProbeNode(Node):
             config = config_from_values(values)
         except (ConfigError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
-        changes = {
-            PARAMETERS[n].field: v for n, v in values.items() if v != self._values[n] and PARAMETERS[n].section != "node"
-        }
+        changes = {}
+        for n, v in values.items():
+            section = PARAMETERS[n].section
+            if v != self._values[n] and section != "node":  # arm settings travel as their whole dataclass
+                changes.update({section: getattr(config, section)} if section in ("arm", "arm_track")
+                               else {PARAMETERS[n].field: v})
         self._values = values
         if changes:
             self.session.update_config(**changes)

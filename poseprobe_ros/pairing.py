@@ -42,6 +42,7 @@ class ProblemKind(str, enum.Enum):
     DUPLICATE_STAMP = "duplicate_stamp"
     EMPTY_MASK = "empty_mask"
     PROBE_NOT_VISIBLE = "probe_not_visible"
+    BAD_ARM_POSE = "bad_arm_pose"
 
 
 @dataclass(frozen=True)

@@ -52,6 +52,9 @@ OUTPUT_TOPICS: dict[str, OutputTopic] = {
     "rendered_camera_info": OutputTopic(topics.RENDERED_CAMERA_INFO, CAMERA_INFO, RELIABLE),
     "probe_marker": OutputTopic(topics.PROBE_MARKER, MARKER, LATCHED),
     "diagnostics": OutputTopic(topics.DIAGNOSTICS, DIAGNOSTIC_ARRAY, RELIABLE),
+    "hand_eye": OutputTopic(topics.HAND_EYE, POSE_STAMPED, LATCHED),
+    "probe_pose": OutputTopic(topics.PROBE_POSE, POSE_STAMPED, LATCHED),
+    "keyframe_poses_base": OutputTopic(topics.KEYFRAME_POSES_BASE, POSE_ARRAY, LATCHED),
 }
 
 
@@ -114,6 +117,7 @@ def diagnostics_msg(status: SessionStatus, stamp: Stamp, node_name: str) -> dict
         "registered_views": status.registered,
         "iteration": status.iteration,
         "scene_model": status.scene,
+        "arm_cell": status.arm,
         "last_error": status.last_error,
         "last_bad_input": status.last_problem,
         "last_rejection": status.last_rejection,
@@ -191,3 +195,14 @@ class MessageOutputs:
 
     def publish_status(self, status: SessionStatus) -> None:
         self._out("diagnostics", diagnostics_msg(status, self._clock(), self.node_name))
+
+    def publish_arm(self, calibration, stamps: list[Stamp], flange_frame: str) -> None:
+        """The arm cell's answer: ~/hand_eye (T_flange_camera), ~/probe_pose and ~/keyframe_poses_base (base frame)."""
+        if calibration is None or not calibration.ok:
+            return
+        stamp, base = (stamps[-1] if stamps else self._clock()), calibration.base_frame
+        with self._lock:
+            self._emit("hand_eye", pose_stamped_from_matrix(calibration.X, stamp, flange_frame))
+            self._emit("probe_pose", pose_stamped_from_matrix(calibration.T_base_probe, stamp, base))
+            self._emit("keyframe_poses_base", pose_array_from_matrices(
+                [T for _, T in sorted(calibration.T_base_camera.items())], stamp, base))

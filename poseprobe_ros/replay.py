@@ -107,7 +107,8 @@ def replay(bag_path: str | os.PathLike, out_dir: str | os.PathLike, options: Rep
         raise ConfigError(f"--rate: {options.rate}, expected > 0")
     raw = read_raw_bag(bag_path)
     decode = message_decoder(raw)
-    inputs = [m for m in raw.messages if m.topic in (topics.image, topics.probe_mask, topics.camera_info)]
+    inputs = [m for m in raw.messages if m.topic in (topics.image, topics.probe_mask, topics.camera_info,
+                                                     topics.arm_pose)]
     n_images = sum(1 for m in inputs if m.topic == topics.image)
     damage = raw.damage_report()
     if n_images == 0:
@@ -134,7 +135,9 @@ def replay(bag_path: str | os.PathLike, out_dir: str | os.PathLike, options: Rep
     problems: list[InputProblem] = []
 
     def on_problem(problem: InputProblem) -> None:
-        if not (mode == "stream" and problem.kind in _STREAM_TOLERATED):
+        if problem.kind == ProblemKind.BAD_ARM_POSE:  # that arm pose is left out and said; nothing else is lost
+            print(f"replay_bag: {problem.line()}", file=sys.stderr, flush=True)
+        elif not (mode == "stream" and problem.kind in _STREAM_TOLERATED):
             problems.append(problem)
 
     log_lines: list[str] = []
@@ -148,7 +151,7 @@ def replay(bag_path: str | os.PathLike, out_dir: str | os.PathLike, options: Rep
         outputs = MessageOutputs(sink, probe_frame=config.probe_frame, node_name=NODE_NAME)
         session = ProbeSession(
             config, outputs, log=log, topics=(topics.image, topics.probe_mask, topics.camera_info),
-            on_problem=on_problem,
+            on_problem=on_problem, arm_topic=topics.arm_pose,
         )
         session.start()
         try:
@@ -202,6 +205,7 @@ def _feed(session: ProbeSession, inputs, decode, topics: CaptureTopics, options:
         topics.image: session.offer_image,
         topics.probe_mask: session.offer_mask,
         topics.camera_info: session.offer_camera_info,
+        topics.arm_pose: session.offer_flange_pose,
     }
     bar = _bar(len(inputs), "messages", options.progress)
     t0_wall, t0_log = time.monotonic(), inputs[0].log_time_ns if inputs else 0
@@ -297,6 +301,10 @@ def print_summary(out: Path) -> None:
             print(f"  {name:13s} mean rotation error {e['mean_rot_deg']:.2f} deg, translation x100 {e['mean_trans_x100']:.2f}")
     for line in (out / "poses_tum.txt").read_text().splitlines():
         print(f"  pose (TUM) {line}")
+    arm = metrics.get("arm_cell")
+    if arm:
+        print(f"  arm cell: {arm['reason']}" + (f"; vision vs arm {arm['residual_rot_deg']:.2f} deg, "
+                                                f"{arm['residual_trans_mm']:.1f} mm rms" if arm["ok"] else ""))
     scene = metrics.get("scene")
     if scene:
         nv = scene.get("novel_view")

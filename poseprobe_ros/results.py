@@ -17,7 +17,7 @@ from poseprobe_ros.core.evaluation import evaluate_poses
 from poseprobe_ros.core.types import GroundTruth
 
 
-def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
+def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
     """Write through a temporary directory in the destination folder, then rename into place."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp_dir = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
@@ -35,7 +35,7 @@ def write_poses_tum(path: Path, estimates) -> int:
     text = format_tum(entries)
     if text and not text.endswith("\n"):
         text += "\n"
-    _atomic_write(Path(path), lambda p: p.write_text(text))
+    atomic_write(Path(path), lambda p: p.write_text(text))
     return len(entries)
 
 
@@ -43,7 +43,7 @@ def write_mesh_ply(path: Path, verts: np.ndarray, faces: np.ndarray) -> None:
     """probe_mesh.ply (binary PLY via trimesh), probe frame."""
     mesh = trimesh.Trimesh(vertices=np.asarray(verts, dtype=np.float64), faces=np.asarray(faces, dtype=np.int64),
                            process=False)
-    _atomic_write(Path(path), lambda p: mesh.export(p, file_type="ply"))
+    atomic_write(Path(path), lambda p: mesh.export(p, file_type="ply"))
 
 
 def _jsonable(obj):
@@ -83,7 +83,7 @@ def metrics_dict(estimates, stage_times: dict[str, float], config=None, ground_t
 def write_metrics(path: Path, metrics: dict) -> None:
     """metrics.json, indented, NaN/inf written as null."""
     text = json.dumps(metrics, indent=2, sort_keys=False, allow_nan=False)
-    _atomic_write(Path(path), lambda p: p.write_text(text + "\n"))
+    atomic_write(Path(path), lambda p: p.write_text(text + "\n"))
 
 
 def add_metrics_section(path: Path, name: str, section: dict, stage_s: float | None = None) -> None:

@@ -495,6 +495,11 @@ class PoseProbePipeline:
         return scaled(min(factors, key=lambda f: (round(worst_tangency_deg(scaled(f), silhouette, outlines), 2),
                                                   abs(np.log(f)))))
 
+    def view_geometry(self) -> list[tuple[np.ndarray, Silhouette | None, np.ndarray]]:
+        """(undistorted K, probe silhouette, undistorted mask) per view, in add order: the arm cell fits the same
+        residuals."""
+        return [(v.K, v.silhouette, v.mask) for v in self._views]
+
     # -- refinement -----------------------------------------------------------------------
     def pair_matches(self) -> list[PairMatches]:
         """All stored (inlier) probe matches between registered views."""

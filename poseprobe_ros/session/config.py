@@ -3,10 +3,11 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field, replace
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
+from poseprobe_ros.core.arm import ArmCalibrationConfig, FlangeTrackConfig
 from poseprobe_ros.core.errors import ConfigError
 from poseprobe_ros.core.init.trust import TrustConfig
 from poseprobe_ros.core.types import CameraIntrinsics, Stamp
@@ -84,6 +85,12 @@ class SessionConfig:
     """Stamp pairing buffers."""
     selection: KeyframeSelectionConfig = field(default_factory=KeyframeSelectionConfig)
     """Stream keyframe selection thresholds (and max_keyframes for both modes)."""
+    flange_frame: str = "tool0"
+    """The arm's flange frame: header.frame_id of ~/hand_eye (T_flange_camera)."""
+    arm_track: FlangeTrackConfig = field(default_factory=FlangeTrackConfig)
+    """How far flange poses are interpolated to an image stamp (core/arm/track.py)."""
+    arm: ArmCalibrationConfig = field(default_factory=ArmCalibrationConfig)
+    """The arm cell's noise levels and refusal thresholds (core/arm/calibrate.py)."""
 
     def validate(self) -> None:
         """Raise ConfigError naming the field for an out-of-range value."""
@@ -95,6 +102,12 @@ class SessionConfig:
             raise ConfigError(f"accept_confidence: {self.accept_confidence}, expected 0-1")
         if not self.probe_frame:
             raise ConfigError("probe_frame: must not be empty")
+        if not self.flange_frame:
+            raise ConfigError("flange_frame: must not be empty")
+        if self.arm_track.gap_periods <= 0 or (self.arm_track.max_gap_s is not None and self.arm_track.max_gap_s <= 0):
+            raise ConfigError("arm_gap_periods / arm_max_gap_s: expected > 0")
+        if self.arm.arm_rot_sigma_deg <= 0 or self.arm.arm_trans_sigma_mm <= 0:
+            raise ConfigError("arm_rot_sigma_deg / arm_trans_sigma_mm: expected > 0")
         if self.selection.max_keyframes < 1:
             raise ConfigError(f"max_keyframes: {self.selection.max_keyframes}, expected >= 1")
         if self.max_refine_steps < -1:
@@ -167,6 +180,8 @@ class SessionStatus:
     scene: str = "none"
     """The scene model: 'none', 'training' or 'trained' (renders come from it), with '; last training
     failed: <why>' appended when the latest ~/train_scene failed."""
+    arm: str = "off"
+    """The arm cell: 'off: ...' without flange poses, 'calibrated from N views: ...' or 'refused: <why>'."""
 
 
 class SessionOutputs(Protocol):
@@ -177,6 +192,7 @@ class SessionOutputs(Protocol):
     def publish_render(self, render: RenderOutput) -> None: ...
     def publish_mesh(self, verts: np.ndarray, faces: np.ndarray) -> None: ...
     def publish_status(self, status: SessionStatus) -> None: ...
+    def publish_arm(self, calibration: Any, stamps: list[Stamp], flange_frame: str) -> None: ...
 
 
 def updated_config(config: SessionConfig, **changes) -> SessionConfig:

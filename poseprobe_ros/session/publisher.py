@@ -7,6 +7,7 @@ from typing import Any, Callable
 import numpy as np
 
 from poseprobe_ros.core.types import CameraIntrinsics, Stamp
+from poseprobe_ros.session.arm_cell import ArmCell
 from poseprobe_ros.session.config import RenderOutput, SessionConfig, SessionOutputs
 from poseprobe_ros.session.geometry import scaled_camera
 from poseprobe_ros.session.scene_worker import SceneWorker
@@ -22,13 +23,14 @@ class OutputPublisher:
     """
 
     def __init__(self, config: Callable[[], SessionConfig], outputs: SessionOutputs, scheduler: KeyframeScheduler,
-                 board: StatusBoard, scene: SceneWorker, pipeline: Callable[[], Any]) -> None:
+                 board: StatusBoard, scene: SceneWorker, pipeline: Callable[[], Any], arm: ArmCell) -> None:
         self._config = config
         self._outputs = outputs
         self._scheduler = scheduler
         self._board = board
         self._scene = scene
         self._pipeline = pipeline
+        self._arm = arm
         self.last_render = 0.0
         self.last_mesh = 0.0
         self.last_pose_pub = 0.0
@@ -41,6 +43,15 @@ class OutputPublisher:
             self._outputs.publish_pose(pose)
         if changed or withdrawn:
             self.keyframe_poses()
+            if not refined:  # a keyframe came or went: the arm cell recalibrates (refinement: after its last chunk)
+                self.arm_cell()
+
+    def arm_cell(self) -> None:
+        """Recalibrate the arm cell on the current poses and publish its answer (nothing without flange poses)."""
+        calibration = self._arm.update(self._pipeline())
+        if calibration is not None:
+            self._outputs.publish_arm(calibration, [k.frame.stamp for k in self._scheduler.keyframes],
+                                      self._config().flange_frame)
 
     def keyframe_poses(self) -> None:
         self._outputs.publish_keyframe_poses(self._scheduler.published(self._board.fields.iteration))
@@ -94,3 +105,5 @@ class OutputPublisher:
             self.render_latest()
         if now - self.last_mesh >= cfg.mesh_period_s or last_step:
             self.mesh()
+        if last_step:
+            self.arm_cell()

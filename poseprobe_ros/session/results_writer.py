@@ -16,7 +16,10 @@ import numpy as np
 from poseprobe_ros.session.config import SessionConfig, SessionStatus
 from poseprobe_ros.session.geometry import scaled_camera
 
+from poseprobe_ros.session.arm_results import write_arm_results
+
 if TYPE_CHECKING:
+    from poseprobe_ros.session.arm_cell import ArmCell
     from poseprobe_ros.session.scene_worker import SceneModel
 
 SCENE_SECTION = "scene"
@@ -49,15 +52,21 @@ def session_extra(keyframes: Sequence, config: SessionConfig, status: SessionSta
 
 def write_session_results(directory: Path, pipeline, keyframes: Sequence, config: SessionConfig,
                           status: SessionStatus, ground_truth: Any = None, renders: bool = True,
-                          scene: SceneModel | None = None) -> Path:
-    """poses_tum.txt / metrics.json / probe_mesh.ply, then renders/: the scene model's when there is one
-    (with its metrics section), else the probe's."""
+                          scene: SceneModel | None = None, arm: ArmCell | None = None) -> Path:
+    """poses_tum.txt / metrics.json / probe_mesh.ply, the arm cell's files (recalibrated on the final poses),
+    then renders/: the scene model's when there is one (with its metrics section), else the probe's."""
     from poseprobe_ros import results as results_io
 
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     results_io.write_results(directory, pipeline, ground_truth=ground_truth,
                              extra=session_extra(keyframes, config, status))
+    calibration = arm.update(pipeline) if arm is not None else None
+    if calibration is not None:
+        frames = [k.frame for k in keyframes]
+        camera_frame = frames[0].frame_id if frames else "camera"
+        write_arm_results(directory, calibration, [e.stamp for e in pipeline.candidate_estimates()],
+                          config.flange_frame, camera_frame, config.probe_frame, pipeline.probe_mesh())
     if scene is not None:
         write_scene_results(directory, scene, ground_truth, renders=renders)
     elif renders:

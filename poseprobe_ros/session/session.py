@@ -18,6 +18,8 @@ import numpy as np
 from poseprobe_ros.core.errors import PoseProbeError
 from poseprobe_ros.core.types import Frame, Stamp
 from poseprobe_ros.pairing import InputProblem
+from msg_conventions.topics import ARM_POSE
+from poseprobe_ros.session.arm_cell import ArmCell
 from poseprobe_ros.session.commands import DEFERRED, CommandHandler
 from poseprobe_ros.session.config import SessionConfig, SessionOutputs, SessionState, SessionStatus, updated_config
 from poseprobe_ros.session.inputs import InputGate
@@ -54,7 +56,7 @@ class ProbeSession:
                  pipeline_factory: Callable[[SessionConfig], Any] = default_pipeline_factory,
                  log: Callable[[str, str], None] | None = None,
                  topics: tuple[str, str, str] = ("image", "probe_mask", "camera_info"),
-                 on_problem: Callable[[InputProblem], None] | None = None) -> None:
+                 on_problem: Callable[[InputProblem], None] | None = None, arm_topic: str = ARM_POSE) -> None:
         config.validate()
         self._config = config
         self._log = log or (lambda level, text: None)
@@ -71,8 +73,9 @@ class ProbeSession:
                                   self._log, self._lock)
         self._worker = PipelineWorker(cfg, pipeline_factory, self._board, self._inputs, self._scheduler,
                                       self._commands, self._wake, self._stop, self._log, self._drop)
+        self._arm = ArmCell(cfg, self._board, self._lock, arm_topic)
         self._publisher = self._worker.publisher = OutputPublisher(cfg, outputs, self._scheduler, self._board,
-                                                                   self._scene, lambda: self._worker.pipeline)
+                                                                   self._scene, lambda: self._worker.pipeline, self._arm)
 
     @property
     def config(self) -> SessionConfig:
@@ -107,6 +110,10 @@ class ProbeSession:
 
     def offer_camera_info(self, msg: Any, now_ns: int | None = None) -> None:
         self._inputs.offer_camera_info(msg, now_ns)
+
+    def offer_flange_pose(self, msg: Any, now_ns: int | None = None) -> None:
+        """T_base_flange (PoseStamped) from the arm: exact per image or a stream (core/arm/track.py)."""
+        self._arm.offer(msg)
 
     def poll(self, now_ns: int | None = None) -> None:
         """Let pairing timeouts act (the node calls this from a timer)."""
@@ -163,7 +170,7 @@ class ProbeSession:
     def status(self) -> SessionStatus:
         with self._lock:
             return build_status(self._board.fields, self._scheduler.keyframes, self._scene.text(),
-                                self._scene.training_keyframes(), time.monotonic())
+                                self._scene.training_keyframes(), time.monotonic(), self._arm.text)
 
     def wait_until_settled(self, timeout: float | None = None, poll_s: float = 0.05) -> bool:
         """Block until no frame or command is waiting and refinement has used its budget (replay end)."""
@@ -177,10 +184,6 @@ class ProbeSession:
         return False
 
     # ---- results (worker-owned; read after the worker settled) -------------------------------
-    def keyframe_frames(self) -> list[Frame]:
-        """The keyframes' input frames, in order."""
-        return [k.frame for k in self._scheduler.keyframes]
-
     def registered_keyframes(self) -> list[tuple[Frame, np.ndarray]]:
         """(frame, T_probe_camera) of every registered keyframe, in order."""
         return self._scheduler.registered_keyframes()
@@ -192,12 +195,6 @@ class ProbeSession:
         return render_probe_depths(self._worker.pipeline.render, [f for f, _ in posed], [T for _, T in posed],
                                    downscale)
 
-    def joint_object(self, posed: list[tuple[Frame, np.ndarray]], weight: float = 1.0):
-        """A fresh learned object branch on this session's poses for the scene's joint training."""
-        from poseprobe_ros.core.scene.joint import joint_object_from_pipeline
-
-        return joint_object_from_pipeline(self._worker.pipeline, [f for f, _ in posed], [T for _, T in posed], weight)
-
     # ---- command handlers (worker thread) ----------------------------------------------------
     def _reset(self, payload: None, future: Future) -> str:
         with self._wake:
@@ -206,6 +203,7 @@ class ProbeSession:
             self._scheduler.reset()
             self._board.reset()
             self._scene.reset()  # a running training stops at its next step
+            self._arm.reset()
         if not self._worker.reset_pipeline():
             return f"reset: pipeline still unavailable ({self._board.fields.last_error})"
         self._board.set_state(SessionState.WAITING)
@@ -219,7 +217,7 @@ class ProbeSession:
         self._board.set_state(SessionState.SAVING)
         try:
             write_session_results(directory, self._worker.pipeline, self._scheduler.keyframes, self._config,
-                                  self.status(), ground_truth, renders, self._scene.model)
+                                  self.status(), ground_truth, renders, self._scene.model, self._arm)
         finally:
             self._board.set_state(SessionState.IDLE if self._scheduler.keyframes else SessionState.WAITING)
         self._log("info", f"results written to {directory}")
@@ -230,8 +228,11 @@ class ProbeSession:
         posed = self.registered_keyframes()
 
         def extras() -> dict:  # cast in the worker, which owns the pipeline (a few seconds at the stage's size)
+            from poseprobe_ros.core.scene.joint import joint_object_from_pipeline
+
+            joint = joint_object_from_pipeline(self._worker.pipeline, *map(list, zip(*posed))) if cfg.scene_joint else None
             return {"probe_depths": self.probe_depth_maps(posed, cfg.scene_downscale) if cfg.scene_probe_depth
-                    else None, "joint": self.joint_object(posed) if cfg.scene_joint else None}
+                    else None, "joint": joint}
 
         self._scene.start(future, posed, extras)
         return DEFERRED  # the training thread, then the adoption, resolve the future

@@ -18,7 +18,8 @@ WARN_FOR_S = 10.0
 def new_counters() -> dict[str, int]:
     """Every counter on /diagnostics, at zero."""
     names = ["camera_infos_received", "frames_paired", "dropped_unpaired", "dropped_queue_full",
-             "dropped_keyframes_full", "rejected_frames", "registration_failed", "worker_errors", "resets"]
+             "dropped_keyframes_full", "rejected_frames", "registration_failed", "worker_errors", "resets",
+             "arm_poses_received"]
     return {**{n: 0 for n in names}, **{f"bad_input_{kind.value}": 0 for kind in ProblemKind}}
 
 
@@ -43,7 +44,7 @@ def scene_text(training: bool, trained: bool, failure: str) -> str:
 
 
 def build_status(fields: StatusFields, keyframes: Sequence, scene: str, training_keyframes: int | None,
-                 now: float) -> SessionStatus:
+                 now: float, arm: str = "off") -> SessionStatus:
     """SessionStatus from plain state; `keyframes` carry `.estimate`, `.first_pose_s`, `.refined_s`."""
     warn_recent = bool(fields.last_problem) and now - fields.last_problem_mono < WARN_FOR_S
     error = fields.state == SessionState.ERROR
@@ -69,6 +70,7 @@ def build_status(fields: StatusFields, keyframes: Sequence, scene: str, training
         latency_first_pose_s=[k.first_pose_s for k in keyframes],
         latency_refined_s=[k.refined_s for k in keyframes],
         scene=scene,
+        arm=arm,
     )
 
 

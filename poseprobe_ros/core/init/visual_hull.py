@@ -36,9 +36,10 @@ def voxel_centres(box: np.ndarray, resolution: int) -> tuple[np.ndarray, float]:
     return grid, float(np.max(box[1] - box[0]) / resolution)
 
 
-def carve(views: list[HullView], points: np.ndarray, tolerance_px: int) -> np.ndarray:
+def carve(views: list[HullView], points: np.ndarray, tolerance_px: int, outside_keeps: bool = True) -> np.ndarray:
     """[N] bool: points inside every view's mask (dilated by tolerance_px). A point outside a view's image is
-    not carved by that view (its mask says nothing there); a point behind a camera is."""
+    not carved by that view (its mask says nothing there) unless outside_keeps is False (the probe is known to be
+    wholly in view); a point behind a camera is."""
     keep = np.ones(len(points), bool)
     for v in views:
         mask = cv2.dilate(v.mask.astype(np.uint8), _disc(tolerance_px)) > 0 if tolerance_px > 0 else v.mask
@@ -48,7 +49,7 @@ def carve(views: list[HullView], points: np.ndarray, tolerance_px: int) -> np.nd
         inside = (u >= 0) & (u < w) & (r >= 0) & (r < h)
         hit = np.zeros(len(points), bool)
         hit[inside] = mask[r[inside], u[inside]]
-        keep &= (z > 0) & (hit | ~inside)
+        keep &= (z > 0) & (hit | (~inside & outside_keeps))
     return keep
 
 

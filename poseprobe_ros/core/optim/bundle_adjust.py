@@ -101,7 +101,7 @@ def _rays(T: np.ndarray, K: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return _normalised(K, uv) @ T[:3, :3].T
 
 
-def _se3_exp_fast(xi: np.ndarray) -> np.ndarray:
+def se3_exp_np(xi: np.ndarray) -> np.ndarray:
     """se3_exp of one 6-vector (rotation first) in plain numpy: the residuals call it thousands of times."""
     w, rho = xi[:3], xi[3:]
     th2 = float(w @ w)
@@ -156,6 +156,16 @@ def triangulate_midpoints(T_i: np.ndarray, K_i: np.ndarray, uv_i: np.ndarray, T_
     return 0.5 * (X_i + X_j), ok
 
 
+def two_view_residuals(T_i: np.ndarray, K_i: np.ndarray, uv_i: np.ndarray, T_j: np.ndarray, K_j: np.ndarray,
+                       uv_j: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """D(x, y) of eq:geo-dis as residuals: each match's triangulated point reprojected into both views,
+    weighted by w (pixels; 0 where the rays do not meet in front of both cameras)."""
+    X, ok = triangulate_midpoints(T_i, K_i, uv_i, T_j, K_j, uv_j)
+    w = w * ok
+    return np.concatenate([(w[:, None] * (_project(X, T_j, K_j)[0] - uv_j)).ravel(),
+                           (w[:, None] * (_project(X, T_i, K_i)[0] - uv_i)).ravel()])
+
+
 class _Problem:
     """Parameter packing (se(3) deltas of the free poses) and residuals."""
 
@@ -181,19 +191,14 @@ class _Problem:
         if k == self.gauge:
             return self.poses0[k]
         c = self.col[k]
-        return self.poses0[k] @ _se3_exp_fast(x[c:c + 6])
+        return self.poses0[k] @ se3_exp_np(x[c:c + 6])
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
         T = {k: self.pose(x, k) for k in self.poses0}
         out = []
         for kp in self.pairs:
             p, Ti, Tj, Ki, Kj = kp.pair, T[kp.pair.i], T[kp.pair.j], self.Ks[kp.pair.i], self.Ks[kp.pair.j]
-            X, ok = triangulate_midpoints(Ti, Ki, kp.uv_i, Tj, Kj, kp.uv_j)
-            w = kp.w * ok
-            uv_i, _ = _project(X, Ti, Ki)
-            uv_j, _ = _project(X, Tj, Kj)
-            out.append((w[:, None] * (uv_j - kp.uv_j)).ravel())
-            out.append((w[:, None] * (uv_i - kp.uv_i)).ravel())
+            out.append(two_view_residuals(Ti, Ki, kp.uv_i, Tj, Kj, kp.uv_j, kp.w))
             if kp.probe:  # eq:inter only for rays of matches on the probe
                 out.append(self._hinge(Ti, Ki, kp.uv_i))
                 out.append(self._hinge(Tj, Kj, kp.uv_j))

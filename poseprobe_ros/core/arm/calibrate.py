@@ -1,0 +1,230 @@
+"""The arm cell's calibration: closed-form start, checks against the arm, then one joint refinement.
+
+Every fitted keyframe's camera is T_base_camera_i = A_i exp(d_i) X (A_i the flange pose, d_i a small
+correction with a prior at the arm's stated accuracy); the probe frame is Z with s metres per unit.
+The residuals are the pose chain's own: the probe matches' two-way reprojection (pixels) and the
+silhouettes' epipolar tangency, plus a weak prior tying the probe frame to the vision poses (the
+only evidence of where the probe is). 13 + 6n unknowns; scipy least_squares, Huber loss.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from ..init.geometric_refine import PairMatches
+from ..init.silhouette import Silhouette, tangency_residuals
+from ..optim.bundle_adjust import se3_exp_np, two_view_residuals
+from ..init.visual_hull import HullView
+from .hand_eye import HandEyeStart, closed_form, motion_problem, scaled
+from .probe_centre import hull_centroid
+
+
+@dataclass
+class ArmCalibrationConfig:
+    """Noise levels and refusal thresholds of the arm cell."""
+
+    arm_rot_sigma_deg: float = 0.05
+    """The arm's stated rotation accuracy (forward kinematics), prior of the per-view corrections."""
+    arm_trans_sigma_mm: float = 0.5
+    """The arm's stated translation accuracy."""
+    vision_rot_sigma_deg: float = 1.0
+    """How far a vision pose's rotation may be off; only places the probe frame (Z, s)."""
+    vision_trans_sigma: float = 0.02
+    """The same for translation, as a fraction of the camera-probe distance."""
+    disagree_rot_deg: float = 3.0
+    """A vision pose further than this from the arm's (after the closed form) is flagged and left out."""
+    disagree_trans_frac: float = 0.08
+    """The same for the camera centre, as a fraction of the camera-probe distance."""
+    min_views: int = 3
+    min_rotation_deg: float = 10.0
+    """The largest flange rotation between keyframes must reach this."""
+    min_axis_spread_deg: float = 10.0
+    """Two flange rotation axes must be this far apart."""
+    scale_sigma: float = 0.02
+    """Prior on log s when the probe size is given (the cuboid's own error)."""
+    huber_px: float = 1.5
+    silhouette_weight: float = 1.0
+    max_nfev: int = 60
+
+
+@dataclass
+class ArmView:
+    """One keyframe as the arm cell sees it."""
+
+    stamp: str
+    T_base_flange: np.ndarray | None
+    arm_note: str
+    """'exact', 'interpolated', or why the arm gave no pose."""
+    T_probe_camera: np.ndarray | None
+    """The vision pose (reported or held back), None when vision refused the view."""
+    vision_note: str
+    K: np.ndarray
+    silhouette: Silhouette | None = None
+    mask: np.ndarray | None = None
+    """The undistorted probe mask (the visual hull's input)."""
+
+
+@dataclass
+class ArmCalibration:
+    """The arm cell's answer, or its refusal (ok False, reason says why and what would fix it)."""
+
+    ok: bool
+    reason: str
+    base_frame: str = ""
+    X: np.ndarray | None = None
+    Z: np.ndarray | None = None
+    """T_base_probe_frame: the pose chain's probe frame (poses_tum.txt, probe_mesh.ply) in the base frame."""
+    T_base_probe: np.ndarray | None = None
+    """Z's axes, origin moved to the probe's centre from the visual hull (Z when the hull is empty)."""
+    centre_from: str = ""
+    scale: float = float("nan")
+    T_base_camera: dict[int, np.ndarray] = field(default_factory=dict)
+    source: dict[int, str] = field(default_factory=dict)
+    """Per keyframe: 'arm+vision', or 'arm only: ...' with the reason vision was not used."""
+    n_views: int = 0
+    residual_rot_deg: float = float("nan")
+    residual_trans_mm: float = float("nan")
+    reprojection_px: float = float("nan")
+    start: HandEyeStart | None = None
+    wall_s: float = 0.0
+    """Seconds the calibration took (set by the caller that timed it)."""
+
+    def hand_eye_json(self) -> dict:
+        """hand_eye.json of CONTRACT.md section 3."""
+        return {"base_frame": self.base_frame, "T_flange_camera": self.X.tolist(),
+                "T_base_probe": self.T_base_probe.tolist(), "T_base_probe_frame": self.Z.tolist(),
+                "probe_centre_from": self.centre_from, "scale_m_per_unit": self.scale, "n_views": self.n_views, "residual_rot_deg": self.residual_rot_deg,
+                "residual_trans_mm": self.residual_trans_mm, "reprojection_px": self.reprojection_px,
+                "views": {v: s for v, s in sorted(self.source.items())}}
+
+
+def _disagreement(start: HandEyeStart, A: np.ndarray, B: np.ndarray) -> tuple[float, float]:
+    """(rotation deg, centre offset / distance) between vision's pose and the arm's prediction of it."""
+    predicted = scaled(np.linalg.inv(start.Z) @ A @ start.X, 1.0 / start.scale)
+    rot = np.degrees(np.linalg.norm(Rotation.from_matrix(predicted[:3, :3].T @ B[:3, :3]).as_rotvec()))
+    return float(rot), float(np.linalg.norm(predicted[:3, 3] - B[:3, 3]) / max(np.linalg.norm(B[:3, 3]), 1e-9))
+
+
+def _consistent_subset(views: list[ArmView], fit: list[int], cfg: ArmCalibrationConfig, scale: float | None,
+                       source: dict[int, str]) -> tuple[list[int], HandEyeStart | None, str]:
+    """Drop, worst first, vision poses that disagree with the arm; (kept views, start, refusal reason)."""
+    while True:
+        why = motion_problem([views[k].T_base_flange for k in fit], cfg.min_views, cfg.min_rotation_deg,
+                             cfg.min_axis_spread_deg)
+        if why:
+            return fit, None, why
+        start = closed_form([views[k].T_base_flange for k in fit], [views[k].T_probe_camera for k in fit], scale)
+        gaps = {k: _disagreement(start, views[k].T_base_flange, views[k].T_probe_camera) for k in fit}
+        worst = max(fit, key=lambda k: max(gaps[k][0] / cfg.disagree_rot_deg, gaps[k][1] / cfg.disagree_trans_frac))
+        rot, frac = gaps[worst]
+        if rot <= cfg.disagree_rot_deg and frac <= cfg.disagree_trans_frac:
+            return fit, start, ""
+        source[worst] = (f"arm only: vision pose disagrees with the arm by {rot:.1f} deg, {100 * frac:.0f} % of the "
+                         f"distance (flagged, not used)")
+        fit = [k for k in fit if k != worst]
+
+
+class _Problem:
+    """Parameters: xi_X (6), xi_Z (6), log s (1), d_i (6 per fitted view)."""
+
+    def __init__(self, views, fit, start, pairs, cfg, scale_prior):
+        self.views, self.fit, self.start, self.cfg, self.scale_prior = views, fit, start, cfg, scale_prior
+        col = {k: 13 + 6 * n for n, k in enumerate(fit)}
+        self.col = col
+        self.pairs = [(p, np.sqrt(np.clip(p.confidence, 1e-3, None))) for p in pairs if p.i in col and p.j in col]
+        with_sil = [k for k in fit if views[k].silhouette is not None] if cfg.silhouette_weight > 0 else []
+        self.sil_pairs = [(a, b) for n, a in enumerate(with_sil) for b in with_sil[n + 1:]]
+        self.arm_w = np.r_[np.full(3, 1.0 / np.radians(cfg.arm_rot_sigma_deg)),
+                           np.full(3, 1000.0 / cfg.arm_trans_sigma_mm)]
+
+    def unpack(self, x):
+        X = self.start.X @ se3_exp_np(x[0:6])
+        Z = self.start.Z @ se3_exp_np(x[6:12])
+        s = self.start.scale * float(np.exp(x[12]))
+        base = {k: self.views[k].T_base_flange @ se3_exp_np(x[c:c + 6]) @ X for k, c in self.col.items()}
+        return X, Z, s, base
+
+    def probe_poses(self, Z, s, base) -> dict[int, np.ndarray]:
+        Zi = np.linalg.inv(Z)
+        return {k: scaled(Zi @ T, 1.0 / s) for k, T in base.items()}
+
+    def residuals(self, x):
+        X, Z, s, base = self.unpack(x)
+        P = self.probe_poses(Z, s, base)
+        out = [two_view_residuals(P[p.i], self.views[p.i].K, p.uv_i, P[p.j], self.views[p.j].K, p.uv_j, w)
+               for p, w in self.pairs]
+        for a, b in self.sil_pairs:
+            f = 0.5 * (self.views[a].K[0, 0] + self.views[b].K[0, 0])
+            r = tangency_residuals(P[a], self.views[a].silhouette, P[b], self.views[b].silhouette, softness=1.0 / f)
+            out.append(self.cfg.silhouette_weight * f * np.nan_to_num(r, nan=0.0))
+        for k, c in self.col.items():
+            out.append(self.arm_w * x[c:c + 6])
+            out.append(self._vision_prior(P[k], self.views[k].T_probe_camera))
+        if self.scale_prior is not None:
+            out.append(np.array([np.log(s / self.scale_prior) / self.cfg.scale_sigma]))
+        return np.concatenate(out)
+
+    def _vision_prior(self, P, B):
+        rot = Rotation.from_matrix(B[:3, :3].T @ P[:3, :3]).as_rotvec() / np.radians(self.cfg.vision_rot_sigma_deg)
+        dist = max(np.linalg.norm(B[:3, 3]), 1e-9)
+        return np.r_[rot, (P[:3, 3] - B[:3, 3]) / (self.cfg.vision_trans_sigma * dist)]
+
+
+def _pose_gap(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
+    """(rotation deg, translation distance) between two poses."""
+    rot = np.degrees(np.linalg.norm(Rotation.from_matrix(T_a[:3, :3].T @ T_b[:3, :3]).as_rotvec()))
+    return float(rot), float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]))
+
+
+def calibrate_arm_cell(views: list[ArmView], pairs: list[PairMatches], base_frame: str,
+                       config: ArmCalibrationConfig | None = None, metric_probe: bool = False) -> ArmCalibration:
+    """X, Z, s and every keyframe's T_base_camera from the keyframes' flange and vision poses and the probe matches.
+
+    Args:
+        views: the keyframes, indexed as the pairs' i and j.
+        pairs: the pose chain's probe matches between views (undistorted pixels).
+        metric_probe: the vision poses are in metres already (probe_size given): s starts at 1 with a prior.
+    """
+    cfg = config or ArmCalibrationConfig()
+    source: dict[int, str] = {}
+    for k, v in enumerate(views):
+        if v.T_base_flange is None:
+            source[k] = f"no pose: {v.arm_note}"
+        elif v.T_probe_camera is None:
+            source[k] = f"arm only: vision refused ({v.vision_note})"
+    fit = [k for k, v in enumerate(views) if v.T_base_flange is not None and v.T_probe_camera is not None]
+    fit, start, why = _consistent_subset(views, fit, cfg, 1.0 if metric_probe else None, source)
+    if start is None:
+        return ArmCalibration(False, why, base_frame, source=source, n_views=len(fit))
+    problem = _Problem(views, fit, start, pairs, cfg, 1.0 if metric_probe else None)
+    sol = least_squares(problem.residuals, np.zeros(13 + 6 * len(fit)), loss="huber", f_scale=cfg.huber_px,
+                        x_scale="jac", method="trf", max_nfev=cfg.max_nfev)
+    X, Z, s, base = problem.unpack(sol.x)
+    for k, v in enumerate(views):
+        if k not in base and v.T_base_flange is not None:
+            base[k] = v.T_base_flange @ X
+        source.setdefault(k, "arm+vision")
+    gaps = [_pose_gap(Z @ scaled(views[k].T_probe_camera, s), base[k]) for k in fit]
+    P = problem.probe_poses(Z, s, {k: base[k] for k in fit})
+    px = [two_view_residuals(P[p.i], views[p.i].K, p.uv_i, P[p.j], views[p.j].K, p.uv_j, np.ones(len(p.uv_i)))
+          for p, _ in problem.pairs]
+    reproj = float(np.sqrt(np.mean(np.concatenate(px) ** 2))) if px else float("nan")
+    T_base_probe, centre_from = _centred_probe(views, base, Z, s)
+    return ArmCalibration(True, f"calibrated from {len(fit)} views", base_frame, X, Z, T_base_probe, centre_from,
+                          s, base, source, len(fit), float(np.sqrt(np.mean([g[0] ** 2 for g in gaps]))),
+                          float(1000.0 * np.sqrt(np.mean([g[1] ** 2 for g in gaps]))), reproj, start)
+
+
+def _centred_probe(views: list[ArmView], base: dict[int, np.ndarray], Z: np.ndarray, s: float) -> tuple[np.ndarray, str]:
+    """T_base_probe with its origin at the visual hull's centroid (probe_centre.py), else Z itself."""
+    hull = [HullView(T, views[k].K, views[k].mask) for k, T in sorted(base.items()) if views[k].mask is not None]
+    centre, n = hull_centroid(hull, Z[:3, 3], 2.0 * s) if len(hull) >= 2 else (None, 0)
+    out = Z.copy()
+    if centre is None:
+        return out, "probe frame (no visual hull)"
+    out[:3, 3] = centre
+    return out, f"visual hull of {len(hull)} views ({n} voxels)"
+

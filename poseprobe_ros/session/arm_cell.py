@@ -1,0 +1,94 @@
+"""The session's arm cell: flange poses in (any thread), the calibration out (worker thread).
+
+Each keyframe gets the flange pose at its image stamp (exact or interpolated, core/arm/track.py); the
+calibration (core/arm/calibrate.py) runs on the pipeline's poses and probe matches whenever the set of
+posed keyframes changes and when refinement ends, so it always describes the published poses.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any, Callable
+
+from msg_conventions.pose import matrix_from_pose_stamped
+from msg_conventions.stamp import stamp_to_ns
+from poseprobe_ros.core.arm import ArmCalibration, FlangeTrack, calibrate_arm_cell
+from poseprobe_ros.core.arm.calibrate import ArmView
+from poseprobe_ros.core.errors import MessageConversionError
+from poseprobe_ros.pairing import InputProblem, ProblemKind
+from poseprobe_ros.session.config import SessionConfig
+from poseprobe_ros.session.status import StatusBoard
+
+
+class ArmCell:
+    """The flange-pose track and the latest calibration; `text` is the diagnostics line."""
+
+    def __init__(self, config: Callable[[], SessionConfig], board: StatusBoard, lock: threading.RLock,
+                 topic: str) -> None:
+        self._config = config
+        self._board = board
+        self._lock = lock
+        self.topic = topic
+        self.track = FlangeTrack(config().arm_track)
+        self.latest: ArmCalibration | None = None
+        self.text = "off: no flange pose received"
+
+    def offer(self, msg: Any) -> None:
+        """One geometry_msgs/PoseStamped T_base_flange; a bad one is counted and said, nothing else is lost."""
+        try:
+            stamp, frame, T = matrix_from_pose_stamped(msg)
+            why = None
+        except (MessageConversionError, ValueError) as exc:
+            stamp, why = None, str(exc)
+        with self._lock:
+            self._board.count("arm_poses_received")
+            self.track.config = self._config().arm_track
+            if why is None:
+                why = self.track.add(stamp_to_ns(stamp), frame, T)
+        if why is not None:
+            self._board.note_problem(InputProblem(ProblemKind.BAD_ARM_POSE, self.topic, stamp, why))
+            self._board.publish(force=True)
+
+    def reset(self) -> None:
+        with self._lock:
+            self.track.clear()
+            self.latest, self.text = None, "off: no flange pose received"
+
+    def views(self, pipeline) -> tuple[list[ArmView], str]:
+        """The pipeline's views with their flange poses, and the base frame."""
+        estimates = pipeline.candidate_estimates()
+        out = []
+        with self._lock:
+            frames = self.track.base_frames()
+            for est, (K, silhouette, mask) in zip(estimates, pipeline.view_geometry()):
+                arm = self.track.at(stamp_to_ns(est.stamp))
+                vision = est.T_probe_camera if est.registered else None
+                out.append(ArmView(est.stamp.to_tum(), arm.T_base_flange, arm.how, vision, est.reason, K, silhouette,
+                                   mask))
+        return out, frames[0] if frames else ""
+
+    def update(self, pipeline) -> ArmCalibration | None:
+        """Calibrate on the pipeline's current views (None without flange poses); the status line follows."""
+        with self._lock:
+            if not len(self.track):
+                return None
+        t0 = time.perf_counter()
+        views, base_frame = self.views(pipeline)
+        calibration = calibrate_arm_cell(views, pipeline.pair_matches(), base_frame, self._config().arm,
+                                         metric_probe=pipeline.config.metric)
+        calibration.wall_s = time.perf_counter() - t0
+        with self._lock:
+            self.latest = calibration
+            self.text = describe(calibration)
+        return calibration
+
+
+def describe(calibration: ArmCalibration) -> str:
+    """One diagnostics line: the calibration's figures or its refusal, and keyframes without an arm pose."""
+    missing = [f"view {k}: {s}" for k, s in sorted(calibration.source.items()) if s.startswith("no pose")]
+    tail = ("; " + "; ".join(missing)) if missing else ""
+    if not calibration.ok:
+        return f"refused: {calibration.reason}{tail}"
+    return (f"calibrated from {calibration.n_views} views: vision vs arm {calibration.residual_rot_deg:.2f} deg, "
+            f"{calibration.residual_trans_mm:.1f} mm rms, reprojection {calibration.reprojection_px:.2f} px, "
+            f"scale {calibration.scale:.5g} m/unit{tail}")
