@@ -98,3 +98,45 @@ def to_rclpy(spec: QosSpec | str):
             DurabilityPolicy.TRANSIENT_LOCAL if spec.durability == "transient_local" else DurabilityPolicy.VOLATILE
         ),
     )
+
+
+@dataclass(frozen=True)
+class OfferedQos:
+    """What a discovered publisher offers, as lower-case policy names (rclpy's enum names, lower-cased)."""
+
+    reliability: str
+    durability: str
+
+    def line(self) -> str:
+        return f"{self.reliability}/{self.durability}"
+
+
+def adapted_reliability(offered: list[OfferedQos]) -> str | None:
+    """rosbag2's rule: 'reliable' when every offered publisher is reliable, else 'best_effort' (matches all).
+
+    None when no publisher is discovered yet: the caller waits and asks again.
+    """
+    if not offered:
+        return None
+    return "reliable" if all(o.reliability == "reliable" for o in offered) else "best_effort"
+
+
+def adapted_stream(offered: list[OfferedQos], base: QosSpec = SENSOR_DATA) -> QosSpec | None:
+    """`base` with the adapted reliability (volatile: it matches latched publishers too); None while none is offered."""
+    reliability = adapted_reliability(offered)
+    if reliability is None:
+        return None
+    return QosSpec(history=base.history, depth=base.depth, reliability=reliability, durability="volatile")
+
+
+def adopted_latched(offered: list[OfferedQos]) -> QosSpec | None:
+    """LATCHED once a transient-local publisher is discovered (its last value then reaches us), else None."""
+    return LATCHED if any(o.durability == "transient_local" for o in offered) else None
+
+
+def describe_offered(offered: list[OfferedQos]) -> str:
+    """'2 publishers offer reliable/volatile, best_effort/volatile' or 'no publisher discovered'."""
+    if not offered:
+        return "no publisher discovered"
+    lines = ", ".join(o.line() for o in offered)
+    return f"{len(offered)} publisher{'s' if len(offered) > 1 else ''} offer{'' if len(offered) > 1 else 's'} {lines}"

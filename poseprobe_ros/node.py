@@ -1,6 +1,6 @@
 """ROS 2 node `probe_node`: the rclpy shell over the anytime pose-probe session (ProbeSession).
 
-Subscriptions (image, camera_info, probe_mask; sensor-data QoS with overrides)
+Subscriptions (image, camera_info, probe_mask; QoS adapted to the publishers', qos_overrides win)
 feed the stamp pairing; one worker thread owns the pipeline; results go out through
 `publishing.MessageOutputs`. Callbacks never wait on estimation: the input group only
 pairs and queues, the worker-facing group (services, ~/render_pose) only hands
@@ -20,8 +20,6 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data
-from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy._rclpy_pybind11 import RCLError
 from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
@@ -30,9 +28,10 @@ from visualization_msgs.msg import Marker
 from msg_conventions import topics
 from msg_conventions.fields import fill_message
 from msg_conventions.pose import matrix_from_pose_stamped
-from msg_conventions.qos import LATCHED, RELIABLE, to_rclpy
+from msg_conventions.qos import RELIABLE, SENSOR_DATA, adapted_stream, adopted_latched, to_rclpy
 from poseprobe_ros.core.errors import ConfigError, MessageConversionError, PoseProbeError
 from poseprobe_ros.core.types import Stamp
+from poseprobe_ros.discovery import DiscoveredSubscriptions, explicit_override
 from poseprobe_ros.keyframes import KeyframeSelectionConfig
 from poseprobe_ros.pairing import InputProblem, PairingConfig, ProblemKind
 from poseprobe_ros.publishing import OUTPUT_TOPICS, MessageOutputs
@@ -165,24 +164,22 @@ class ProbeNode(Node):
             ),
             **kwargs,
         )
-        overrides = QoSOverridingOptions.with_default_policies
-        self.create_subscription(
-            Image, topics.NODE_IMAGE, self._on_image, qos_profile_sensor_data,
-            callback_group=self._input_group, qos_overriding_options=overrides(),
-        )
-        self.create_subscription(
-            Image, topics.NODE_PROBE_MASK, self._on_mask, qos_profile_sensor_data,
-            callback_group=self._input_group, qos_overriding_options=overrides(),
-        )
+        self._subs = DiscoveredSubscriptions(self, self._input_group, self._log)
+        # image, probe_mask: subscribed once a publisher is discovered, reliable when every publisher is
+        # (as rosbag2 does: a large image sent reliable but taken best effort loses whole frames), best
+        # effort otherwise; an explicit qos_overrides.<topic>.subscription.reliability wins at once.
+        for name, callback in ((topics.NODE_IMAGE, self._on_image), (topics.NODE_PROBE_MASK, self._on_mask)):
+            if explicit_override(self, self.resolve_topic_name(name)):
+                self._subs.subscribe(Image, name, callback, SENSOR_DATA)
+            else:
+                self._subs.when_discovered(Image, name, callback, adapted_stream)
         # camera_info: a per-frame stream (reliable: a lost info would cost its frame; override to
         # best_effort for best-effort publishers); for a latched publisher a transient-local subscription
         # is added when one is discovered (adopting its QoS, as camera_calibration does), so that the value
         # published once before we started arrives. Duplicates are harmless: infos are keyed by stamp.
-        self.create_subscription(
-            CameraInfo, topics.NODE_CAMERA_INFO, self._on_camera_info, to_rclpy(RELIABLE),
-            callback_group=self._input_group, qos_overriding_options=overrides(),
-        )
-        self._latched_info_sub = None  # created once a transient-local camera_info publisher shows up
+        self._subs.subscribe(CameraInfo, topics.NODE_CAMERA_INFO, self._on_camera_info, RELIABLE)
+        self._subs.when_discovered(CameraInfo, topics.NODE_CAMERA_INFO, self._on_camera_info, adopted_latched,
+                                   overridable=False)
         self.create_subscription(
             PoseStamped, topics.RENDER_POSE, self._on_render_pose, 10, callback_group=self._worker_group
         )
@@ -249,19 +246,7 @@ class ProbeNode(Node):
     # ---- callbacks: timers -------------------------------------------------------------------
     def _on_poll(self) -> None:
         self.session.poll()
-        if self._latched_info_sub is None:
-            self._adopt_latched_camera_info()
-
-    def _adopt_latched_camera_info(self) -> None:
-        topic = self.resolve_topic_name(topics.NODE_CAMERA_INFO)
-        for info in self.get_publishers_info_by_topic(topic):
-            if info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL:
-                self._latched_info_sub = self.create_subscription(
-                    CameraInfo, topics.NODE_CAMERA_INFO, self._on_camera_info, to_rclpy(LATCHED),
-                    callback_group=self._input_group,
-                )
-                self.get_logger().info(f"{topic}: latched publisher found, subscribed transient local")
-                return
+        self._subs.poll()
 
     def _on_diagnostics(self) -> None:
         self._outputs.publish_status(self.session.status())
