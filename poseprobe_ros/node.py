@@ -249,6 +249,7 @@ class ProbeNode(Node):
         self._subs.poll()
 
     def _on_diagnostics(self) -> None:
+        self.session.watch_inputs(self._subs.hint)
         self._outputs.publish_status(self.session.status())
 
     # ---- callbacks: worker-facing group ------------------------------------------------------

@@ -117,6 +117,7 @@ def diagnostics_msg(status: SessionStatus, stamp: Stamp, node_name: str) -> dict
         "last_error": status.last_error,
         "last_bad_input": status.last_problem,
         "last_rejection": status.last_rejection,
+        "input_stall": status.input_stall,
     }
     values.update({f"loss_{k}": f"{v:.6g}" for k, v in sorted(status.losses.items())})
     values.update(status.counters)

@@ -21,7 +21,7 @@ from poseprobe_ros.session.inputs import InputGate, Queued
 from poseprobe_ros.session.results_writer import write_probe_renders, write_session_results
 from poseprobe_ros.session.scene_worker import SceneModel, SceneWorker
 from poseprobe_ros.session.scheduler import KeyframeRecord, KeyframeScheduler
-from poseprobe_ros.session.status import StatusBoard, StatusFields, build_status
+from poseprobe_ros.session.status import Arrivals, StatusBoard, StatusFields, build_status, silent_for
 
 W, H = 32, 24
 CAMERA = CameraIntrinsics(K=np.array([[30.0, 0, 15.5], [0, 30.0, 11.5], [0, 0, 1]]), width=W, height=H)
@@ -165,6 +165,24 @@ def test_status_built_from_plain_state():
     assert build_status(fields, kfs, "none", None, now=111.0).level == 0  # the warning has aged out
     error = build_status(replace(fields, state=SessionState.ERROR, last_error="refine: NaN"), [], "none", None, 105.0)
     assert error.level == 2 and error.message == "error: refine: NaN" and error.latency_first_pose_s == []
+
+
+def test_missing_image_reported_while_camera_info_arrives_not_after_a_stream_ends():
+    assert silent_for(None, None, None, now=100.0) is None  # no camera_info: nothing to compare with
+    assert silent_for(10.0, 10.0, None, now=14.0) is None  # not yet 5 s
+    assert silent_for(10.0, 10.0, None, now=16.0) == 6.0  # latched info, never an image
+    assert silent_for(10.0, 30.0, 20.0, now=30.0) == 10.0  # per-frame infos go on, images stopped
+    assert silent_for(10.0, 10.0, 20.0, now=90.0) is None  # the stream ended: no stall
+    arrivals = Arrivals()
+    arrivals.note("camera_info", 10.0)
+    arrivals.note("mask", 11.0)
+    line = arrivals.stall(("/cam/image", "/cam/mask", "/cam/info"), lambda topic: f"hint for {topic}", now=16.0)
+    assert line == ("camera_info received on /cam/info but no image on /cam/image for 6 s: hint for /cam/image; "
+                    "check the topic name, or set qos_overrides./cam/image.subscription.reliability to match the "
+                    "publisher")
+    fields = StatusFields(state=SessionState.WAITING, input_stall=line)
+    status = build_status(fields, [], "none", None, now=16.0)
+    assert status.level == 1 and status.message == f"{SessionState.WAITING.value}; inputs missing: {line}" and status.input_stall == line
 
 
 def test_status_board_counts_and_limits_its_rate():

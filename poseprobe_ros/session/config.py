@@ -167,6 +167,8 @@ class SessionStatus:
     scene: str = "none"
     """The scene model: 'none', 'training' or 'trained' (renders come from it), with '; last training
     failed: <why>' appended when the latest ~/train_scene failed."""
+    input_stall: str = ""
+    """Why images or masks are missing while camera_info arrives ('' when they are not)."""
 
 
 class SessionOutputs(Protocol):

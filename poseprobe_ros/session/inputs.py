@@ -17,7 +17,7 @@ from poseprobe_ros.core.errors import MessageConversionError
 from poseprobe_ros.core.types import Frame
 from poseprobe_ros.pairing import InputProblem, PairedInput, PairingResult, ProblemKind, StampPairer
 from poseprobe_ros.session.config import SessionConfig
-from poseprobe_ros.session.status import StatusBoard
+from poseprobe_ros.session.status import Arrivals, StatusBoard
 
 
 def frame_from_pair(pair: PairedInput, image_topic: str = "image", mask_topic: str = "probe_mask") -> Frame:
@@ -66,6 +66,7 @@ class InputGate:
         self.pairer = StampPairer(config().pairing, *topics)
         self.queue: deque[Queued] = deque()
         self.force_next = False
+        self.arrivals = Arrivals()
 
     def offer(self, step: Callable[[StampPairer, int], PairingResult], now_ns: int | None = None) -> None:
         """Run one pairing step (add a message, poll, flush) and queue the frames it releases."""
@@ -143,11 +144,14 @@ class InputGate:
         self.pairer.config = config.pairing
 
     def offer_image(self, msg: Any, now_ns: int | None = None) -> None:
+        self.arrivals.note("image")
         self.offer(lambda pairer, now: pairer.add_image(msg, now), now_ns)
 
     def offer_mask(self, msg: Any, now_ns: int | None = None) -> None:
+        self.arrivals.note("mask")
         self.offer(lambda pairer, now: pairer.add_mask(msg, now), now_ns)
 
     def offer_camera_info(self, msg: Any, now_ns: int | None = None) -> None:
         self._board.count("camera_infos_received")
+        self.arrivals.note("camera_info")
         self.offer(lambda pairer, now: pairer.add_camera_info(msg, now), now_ns)

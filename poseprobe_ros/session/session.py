@@ -116,6 +116,10 @@ class ProbeSession:
         """End of input (replay): release what can still pair, report what cannot."""
         self._inputs.offer(lambda pairer, now: pairer.flush(now), now_ns)
 
+    def watch_inputs(self, hint: Callable[[str], str], now: float | None = None) -> None:
+        """Warn on the status while camera_info arrives but images or masks do not; `hint(topic)` names the cause."""
+        self._board.set_stall(self._inputs.arrivals.stall(self._inputs.topics, hint, now))
+
     def report_problem(self, problem: InputProblem) -> None:
         """Count and show a bad-input problem found outside the pairing (e.g. a bad ~/render_pose)."""
         self._inputs.report(problem)

@@ -13,6 +13,8 @@ from poseprobe_ros.session.config import SessionState, SessionStatus
 
 WARN_FOR_S = 10.0
 """A bad input keeps the status at WARN this long."""
+STALL_S = 5.0
+"""camera_info arriving with no image (or mask) this long is reported: the usual cause is a topic name or QoS."""
 
 
 def new_counters() -> dict[str, int]:
@@ -33,7 +35,59 @@ class StatusFields:
     last_problem: str = ""
     last_problem_mono: float = 0.0
     last_rejection: str = ""
+    input_stall: str = ""
     counters: dict = field(default_factory=new_counters)
+
+
+def silent_for(info_first: float | None, info_last: float | None, last: float | None, now: float,
+               stall_s: float = STALL_S) -> float | None:
+    """Seconds a topic (last message at `last`) is silent while camera_info arrives; None when not a stall.
+
+    A topic never seen stalls `stall_s` after the first camera_info; one seen before only while camera_info
+    keeps coming (a stream that ended, its latched camera_info long gone, is no stall).
+    """
+    if info_first is None or info_last is None:
+        return None
+    if last is None:
+        silent = now - info_first
+    elif info_last - last >= stall_s:
+        silent = now - last
+    else:
+        return None
+    return silent if silent >= stall_s else None
+
+
+@dataclass
+class Arrivals:
+    """When the inputs last arrived (steady clock, s): the evidence for an 'image or mask missing' warning."""
+
+    image: float | None = None
+    mask: float | None = None
+    info_first: float | None = None
+    info_last: float | None = None
+
+    def note(self, kind: str, now: float | None = None) -> None:
+        """`kind` ('image', 'mask' or 'camera_info') arrived now."""
+        now = time.monotonic() if now is None else now
+        if kind == "camera_info":
+            self.info_first = now if self.info_first is None else self.info_first
+            self.info_last = now
+        else:
+            setattr(self, kind, now)
+
+    def stall(self, topics: Sequence[str], hint: Callable[[str], str], now: float | None = None) -> str:
+        """'' or one line per silent input naming it, what its publishers offer (`hint(topic)`) and the fix."""
+        now = time.monotonic() if now is None else now
+        image_topic, mask_topic, info_topic = topics
+        lines = []
+        for what, topic, last in (("image", image_topic, self.image), ("mask", mask_topic, self.mask)):
+            silent = silent_for(self.info_first, self.info_last, last, now)
+            if silent is not None:
+                lines.append(
+                    f"camera_info received on {info_topic} but no {what} on {topic} for {silent:.0f} s: {hint(topic)}; "
+                    f"check the topic name, or set qos_overrides.{topic}.subscription.reliability to match the publisher"
+                )
+        return "; ".join(lines)
 
 
 def scene_text(training: bool, trained: bool, failure: str) -> str:
@@ -54,9 +108,11 @@ def build_status(fields: StatusFields, keyframes: Sequence, scene: str, training
         message += f": {fields.last_error}"
     elif warn_recent:
         message += f"; bad input: {fields.last_problem}"
+    if fields.input_stall and not error:
+        message += f"; inputs missing: {fields.input_stall}"
     return SessionStatus(
         state=fields.state.value,
-        level=2 if error else (1 if warn_recent else 0),
+        level=2 if error else (1 if warn_recent or fields.input_stall else 0),
         message=message,
         keyframes=len(keyframes),
         registered=sum(1 for k in keyframes if k.estimate is not None and k.estimate.registered),
@@ -69,6 +125,7 @@ def build_status(fields: StatusFields, keyframes: Sequence, scene: str, training
         latency_first_pose_s=[k.first_pose_s for k in keyframes],
         latency_refined_s=[k.refined_s for k in keyframes],
         scene=scene,
+        input_stall=fields.input_stall,
     )
 
 
@@ -112,6 +169,14 @@ class StatusBoard:
         self._log("warn", problem.line())
         if self._on_problem is not None:
             self._on_problem(problem)
+
+    def set_stall(self, text: str) -> None:
+        """Show (or, with '', clear) the 'camera_info but no image/mask' warning; logged when it starts."""
+        with self.lock:
+            started = bool(text) and not self.fields.input_stall
+            self.fields.input_stall = text
+        if started:
+            self._log("warn", text)
 
     def reject(self, text: str, counter: str) -> None:
         """A frame was not made a keyframe (or not registered): count it, keep why."""
