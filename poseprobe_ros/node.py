@@ -128,8 +128,8 @@ def config_from_values(values: dict[str, Any]) -> SessionConfig:
 class ProbeNode(Node):
     """probe_node: camera poses, renders and the probe mesh from image + probe mask streams."""
 
-    def __init__(self, pipeline_factory=None) -> None:
-        super().__init__(NODE_NAME)
+    def __init__(self, pipeline_factory=None, context=None) -> None:
+        super().__init__(NODE_NAME, context=context)
         for name, param in PARAMETERS.items():
             self.declare_parameter(
                 name, _default(param), ParameterDescriptor(description=param.description, read_only=param.read_only)

@@ -9,10 +9,19 @@ import rosutil
 @pytest.fixture
 def dds(ros_env, tmp_path, monkeypatch):
     """(child env, listener node, executor): the env carries the UDPv4-loopback profile for children too."""
+    yield from _listener(rosutil.loopback_env(ros_env, tmp_path), monkeypatch)
+
+
+@pytest.fixture(params=["udp_loopback", "shm"])
+def dds_shm_on_off(request, ros_env, tmp_path, monkeypatch):
+    """As `dds`, once with UDPv4 loopback only and once with Fast DDS shared memory in front of it."""
+    yield from _listener(rosutil.loopback_env(ros_env, tmp_path, shm=request.param == "shm"), monkeypatch)
+
+
+def _listener(env, monkeypatch):
     rclpy = pytest.importorskip("rclpy")
     from rclpy.executors import SingleThreadedExecutor
 
-    env = rosutil.loopback_env(ros_env, tmp_path)
     for key in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE", "RMW_IMPLEMENTATION"):
         monkeypatch.setenv(key, env[key])
     context = rclpy.Context()

@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -37,10 +38,21 @@ FASTDDS_UDP_LOOPBACK = """<?xml version="1.0" encoding="UTF-8" ?>
 """
 
 
-def loopback_env(base: dict[str, str], tmp_path: Path) -> dict[str, str]:
-    """`base` (the ros_env fixture) plus the UDPv4-loopback Fast DDS profile written to tmp_path."""
-    profile = tmp_path / "fastdds_udp_loopback.xml"
-    profile.write_text(FASTDDS_UDP_LOOPBACK)
+# The same, with shared memory first: Fast DDS sends between local processes through /dev/shm where it can.
+FASTDDS_SHM_UDP_LOOPBACK = FASTDDS_UDP_LOOPBACK.replace(
+    "  </transport_descriptors>",
+    "    <transport_descriptor>\n      <transport_id>shm</transport_id>\n      <type>SHM</type>\n"
+    "    </transport_descriptor>\n  </transport_descriptors>",
+).replace(
+    "<userTransports><transport_id>udp_loopback</transport_id></userTransports>",
+    "<userTransports><transport_id>shm</transport_id><transport_id>udp_loopback</transport_id></userTransports>",
+)
+
+
+def loopback_env(base: dict[str, str], tmp_path: Path, shm: bool = False) -> dict[str, str]:
+    """`base` (the ros_env fixture) plus the UDPv4-loopback Fast DDS profile (with `shm`, shared memory too)."""
+    profile = tmp_path / ("fastdds_shm_udp_loopback.xml" if shm else "fastdds_udp_loopback.xml")
+    profile.write_text(FASTDDS_SHM_UDP_LOOPBACK if shm else FASTDDS_UDP_LOOPBACK)
     env = dict(base)
     env.update(
         FASTRTPS_DEFAULT_PROFILES_FILE=str(profile),
@@ -123,6 +135,33 @@ def spin_until(executor, predicate, timeout: float) -> bool:
         if predicate():
             return True
     return bool(predicate())
+
+
+class LatestDiagnostics:
+    """The latest value of every /diagnostics key ('_message': the status message), from a subscription on `node`."""
+
+    def __init__(self, node) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from msg_conventions.qos import RELIABLE, to_rclpy
+
+        self._lock = threading.Lock()
+        self._values: dict[str, str] = {}
+        node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, to_rclpy(RELIABLE))
+
+    def _on_diag(self, msg) -> None:
+        with self._lock:
+            self._values.update({kv.key: kv.value for kv in msg.status[0].values})
+            self._values["_message"] = msg.status[0].message
+
+    def get(self, key: str) -> str:
+        """The latest value of `key`, '' before it arrived."""
+        with self._lock:
+            return self._values.get(key, "")
+
+    def snapshot(self) -> dict[str, str]:
+        with self._lock:
+            return dict(self._values)
 
 
 def python_cmd(script: Path, *args: str) -> list[str]:

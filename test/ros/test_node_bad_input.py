@@ -2,8 +2,6 @@
 from __future__ import annotations
 
 import signal
-import threading
-import time
 
 import pytest
 
@@ -15,36 +13,25 @@ RSS_GROWTH_BOUND_MB = 1500.0  # pairing buffer (160 MiB) + queue (2 frames) + DD
 
 
 def test_bad_input_reported_node_survives_bounded_memory_sigint(dds, tmp_path):
-    from diagnostic_msgs.msg import DiagnosticArray
-
-    from msg_conventions.qos import RELIABLE, to_rclpy
-
     env, node, executor = dds
-    latest: dict[str, str] = {}
-    lock = threading.Lock()
-
-    def on_diag(msg):
-        with lock:
-            latest.update({kv.key: kv.value for kv in msg.status[0].values})
-            latest["_message"] = msg.status[0].message
-
-    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, to_rclpy(RELIABLE))
+    diagnostics = rosutil.LatestDiagnostics(node)
     node_log = tmp_path / "node.log"
     proc = rosutil.start_node(
         env, node_log, "keyframe_mode:=stream", "max_refine_steps:=0", "diagnostics_period_s:=0.5",
-        # The good frame must not be lost to a dropped UDP fragment on a loaded box: reliable inputs.
+        # The good frame must not be lost to a dropped UDP fragment on a loaded box: reliable inputs (explicitly,
+        # whatever the publisher offers).
         "qos_overrides./camera/image_raw.subscription.reliability:=reliable",
         "qos_overrides./probe/mask.subscription.reliability:=reliable",
     )
     try:
-        assert rosutil.spin_until(executor, lambda: "state" in latest, 60), rosutil.tail(node_log)
+        assert rosutil.spin_until(executor, lambda: diagnostics.get("state"), 60), rosutil.tail(node_log)
         pub_log = tmp_path / "publisher.log"
         pub = rosutil.start(
             rosutil.python_cmd(rosutil.FIXTURES / "bad_input_publisher.py", str(rosutil.SHARED_BAGS / "synth_box_3view.mcap")),
             env, pub_log,
         )
         # The good frame becomes a keyframe first.
-        assert rosutil.spin_until(executor, lambda: latest.get("keyframes") == "1", 90), rosutil.tail(node_log)
+        assert rosutil.spin_until(executor, lambda: diagnostics.get("keyframes") == "1", 90), rosutil.tail(node_log)
         baseline_rss, _ = rosutil.rss_mb(proc.pid)
         peak = baseline_rss
         while pub.poll() is None:
@@ -54,8 +41,7 @@ def test_bad_input_reported_node_survives_bounded_memory_sigint(dds, tmp_path):
         rosutil.spin_until(executor, lambda: False, 1.5)  # last diagnostics
         assert proc.poll() is None, rosutil.tail(node_log)
         _, hwm = rosutil.rss_mb(proc.pid)
-        with lock:
-            values = dict(latest)
+        values = diagnostics.snapshot()
         for kind in ("missing_camera_info", "wrong_encoding", "size_mismatch", "mask_without_image", "bad_camera_info"):
             assert int(values[f"bad_input_{kind}"]) >= 1, (kind, values)
         # The 4K frames arrived and were judged or dropped by the bounded buffers, never kept.

@@ -78,7 +78,8 @@ def test_bag_through_node_poses_renders_accuracy_and_sigterm(dds, tmp_path):
         env, node_log, "keyframe_mode:=views", f"max_refine_steps:={REFINE_STEPS}", "refine_chunk_steps:=2",
         "render_period_s:=0.0", "render_scale:=0.25", "save_render_scale:=0.25", f"output_dir:={out_dir}",
         "probe_frame:=probe",
-        # Every frame of a views bag is a keyframe: take them reliably (QoS override of the sensor-data default).
+        # Every frame of a views bag is a keyframe: take them reliably (the adaptation would too; this keeps the
+        # explicit qos_overrides path, which subscribes at once, covered).
         "qos_overrides./camera/image_raw.subscription.reliability:=reliable",
         "qos_overrides./probe/mask.subscription.reliability:=reliable",
     )
