@@ -112,10 +112,8 @@ class OfferedQos:
 
 
 def adapted_reliability(offered: list[OfferedQos]) -> str | None:
-    """rosbag2's rule: 'reliable' when every offered publisher is reliable, else 'best_effort' (matches all).
-
-    None when no publisher is discovered yet: the caller waits and asks again.
-    """
+    """rosbag2's rule: 'reliable' when every publisher offers reliable, else 'best_effort' (it matches all);
+    None while no publisher is discovered (the caller asks again later)."""
     if not offered:
         return None
     return "reliable" if all(o.reliability == "reliable" for o in offered) else "best_effort"

@@ -1,9 +1,5 @@
-"""Subscriptions made once a publisher is discovered, adopting the QoS it offers (as rosbag2 and camera_calibration do).
-
-The decisions themselves are plain functions in `msg_conventions.qos`; this module only asks the ROS
-graph (`get_publishers_info_by_topic`) and creates the subscriptions. rclpy's own default event
-callbacks still warn when a later publisher offers an incompatible QoS.
-"""
+"""Subscriptions made once a publisher is discovered, adopting the QoS it offers (as rosbag2 and camera_calibration
+do); the decisions are plain functions in `msg_conventions.qos`, rclpy's default callbacks warn on a later mismatch."""
 from __future__ import annotations
 
 from dataclasses import dataclass

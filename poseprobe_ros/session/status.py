@@ -41,11 +41,8 @@ class StatusFields:
 
 def silent_for(info_first: float | None, info_last: float | None, last: float | None, now: float,
                stall_s: float = STALL_S) -> float | None:
-    """Seconds a topic (last message at `last`) is silent while camera_info arrives; None when not a stall.
-
-    A topic never seen stalls `stall_s` after the first camera_info; one seen before only while camera_info
-    keeps coming (a stream that ended, its latched camera_info long gone, is no stall).
-    """
+    """Seconds a topic (last message at `last`) is silent while camera_info arrives, None if no stall: a stream
+    that ended is none (a topic once seen stalls only while camera_info keeps coming)."""
     if info_first is None or info_last is None:
         return None
     if last is None:

@@ -1,7 +1,5 @@
-"""Default QoS that delivers: a plain reliable publisher (depth 10, volatile; latched camera_info) and a node
-with default QoS (no qos_overrides): every image and mask arrives and makes a keyframe, with Fast DDS shared
-memory on and off.
-"""
+"""Default QoS that delivers: a plain reliable publisher (depth 10, volatile; latched camera_info), a node with
+no qos_overrides: every image and mask arrives and makes a keyframe, Fast DDS shared memory on and off."""
 from __future__ import annotations
 
 import signal

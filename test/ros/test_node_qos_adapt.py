@@ -1,6 +1,5 @@
 """The node's input QoS in-process (no pipeline): a best-effort publisher is taken best effort, an explicit
-qos_overrides reliability wins without waiting, and camera_info without images names the cause on the status.
-"""
+qos_overrides reliability wins without waiting, and camera_info without images names the cause on the status."""
 from __future__ import annotations
 
 import time
