@@ -182,6 +182,8 @@ class SessionStatus:
     failed: <why>' appended when the latest ~/train_scene failed."""
     arm: str = "off"
     """The arm cell: 'off: ...' without flange poses, 'calibrated from N views: ...' or 'refused: <why>'."""
+    input_stall: str = ""
+    """Why images or masks are missing while camera_info arrives ('' when they are not)."""
 
 
 class SessionOutputs(Protocol):
