@@ -60,7 +60,7 @@ class _Pipeline:
 def test_bag_format_names_every_capture_topic():
     names = _code_names(BAG_FORMAT.read_text())
     topics = [f.default for f in dataclasses.fields(CaptureTopics)]
-    assert len(topics) == 7
+    assert len(topics) == 8
     missing = [t for t in topics if t not in names]
     assert not missing, f"docs/bag_format.md does not name the capture topics {missing}"
 

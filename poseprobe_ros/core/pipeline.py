@@ -339,11 +339,21 @@ class PoseProbePipeline:
         self._structure = res.points
         self._tick("bundle_adjust", t0)
 
-    def _scene_pairs(self, reg: list[int], poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray]) -> list[PairMatches]:
+    def scene_pair_matches(self) -> list[PairMatches]:
+        """The full-image matches already computed between registered views that agree with the current poses (the
+        arm cell uses them and must not add a whole-image matching to a keyframe's path)."""
+        reg = self._registered()
+        poses = {k: self._views[k].estimate.T_probe_camera for k in reg}
+        return self._scene_pairs(reg, poses, {k: self._views[k].K for k in reg}, computed_only=True)
+
+    def _scene_pairs(self, reg: list[int], poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray],
+                     computed_only: bool = False) -> list[PairMatches]:
         """Full-image matches between registered views that agree epipolarly with the current poses."""
         out = []
         for n, a in enumerate(reg):
             for b in reg[n + 1:]:
+                if computed_only and (a, b) not in self._scene_matches:
+                    continue
                 m = self._scene_match(a, b)
                 if len(m) == 0:
                     continue

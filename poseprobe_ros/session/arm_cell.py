@@ -75,7 +75,7 @@ class ArmCell:
         t0 = time.perf_counter()
         views, base_frame = self.views(pipeline)
         calibration = calibrate_arm_cell(views, pipeline.pair_matches(), base_frame, self._config().arm,
-                                         metric_probe=pipeline.config.metric)
+                                         metric_probe=pipeline.config.metric, scene_pairs=pipeline.scene_pair_matches())
         calibration.wall_s = time.perf_counter() - t0
         with self._lock:
             self.latest = calibration

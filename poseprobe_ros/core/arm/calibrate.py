@@ -38,6 +38,11 @@ class ArmCalibrationConfig:
     """A vision pose further than this from the arm's (after the closed form) is flagged and left out."""
     disagree_trans_frac: float = 0.08
     """The same for the camera centre, as a fraction of the camera-probe distance."""
+    max_sigma_mm: float = 10.0
+    """Refused when the data leave the hand-eye's translation this uncertain (1 sigma, from the refinement's
+    Jacobian): keyframes all at one distance from the probe cannot tell the scale from the camera's offset."""
+    max_sigma_scale: float = 0.03
+    """The same for the scale (relative); not checked when the probe size is given."""
     min_views: int = 3
     min_rotation_deg: float = 10.0
     """The largest flange rotation between keyframes must reach this."""
@@ -45,6 +50,9 @@ class ArmCalibrationConfig:
     """Two flange rotation axes must be this far apart."""
     scale_sigma: float = 0.02
     """Prior on log s when the probe size is given (the cuboid's own error)."""
+    scene_weight: float = 1.0
+    """Weight of the full-image (table, background) matches beside the probe's: they break the probe faces'
+    planar ambiguity of the relative rotations."""
     huber_px: float = 1.5
     silhouette_weight: float = 1.0
     max_nfev: int = 60
@@ -88,6 +96,10 @@ class ArmCalibration:
     residual_rot_deg: float = float("nan")
     residual_trans_mm: float = float("nan")
     reprojection_px: float = float("nan")
+    sigma_rot_deg: float = float("nan")
+    """1-sigma uncertainty of X's rotation (worst axis) from the refinement's Jacobian."""
+    sigma_trans_mm: float = float("nan")
+    sigma_scale: float = float("nan")
     start: HandEyeStart | None = None
     wall_s: float = 0.0
     """Seconds the calibration took (set by the caller that timed it)."""
@@ -98,6 +110,8 @@ class ArmCalibration:
                 "T_base_probe": self.T_base_probe.tolist(), "T_base_probe_frame": self.Z.tolist(),
                 "probe_centre_from": self.centre_from, "scale_m_per_unit": self.scale, "n_views": self.n_views, "residual_rot_deg": self.residual_rot_deg,
                 "residual_trans_mm": self.residual_trans_mm, "reprojection_px": self.reprojection_px,
+                "sigma_rot_deg": self.sigma_rot_deg, "sigma_trans_mm": self.sigma_trans_mm,
+                "sigma_scale": self.sigma_scale,
                 "views": {v: s for v, s in sorted(self.source.items())}}
 
 
@@ -130,11 +144,13 @@ def _consistent_subset(views: list[ArmView], fit: list[int], cfg: ArmCalibration
 class _Problem:
     """Parameters: xi_X (6), xi_Z (6), log s (1), d_i (6 per fitted view)."""
 
-    def __init__(self, views, fit, start, pairs, cfg, scale_prior):
+    def __init__(self, views, fit, start, pairs, scene_pairs, cfg, scale_prior):
         self.views, self.fit, self.start, self.cfg, self.scale_prior = views, fit, start, cfg, scale_prior
         col = {k: 13 + 6 * n for n, k in enumerate(fit)}
         self.col = col
-        self.pairs = [(p, np.sqrt(np.clip(p.confidence, 1e-3, None))) for p in pairs if p.i in col and p.j in col]
+        weighted = [(p, 1.0) for p in pairs] + [(p, cfg.scene_weight) for p in scene_pairs]
+        self.pairs = [(p, w * np.sqrt(np.clip(p.confidence, 1e-3, None))) for p, w in weighted
+                      if p.i in col and p.j in col and len(p.uv_i)]
         with_sil = [k for k in fit if views[k].silhouette is not None] if cfg.silhouette_weight > 0 else []
         self.sil_pairs = [(a, b) for n, a in enumerate(with_sil) for b in with_sil[n + 1:]]
         self.arm_w = np.r_[np.full(3, 1.0 / np.radians(cfg.arm_rot_sigma_deg)),
@@ -180,12 +196,14 @@ def _pose_gap(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
 
 
 def calibrate_arm_cell(views: list[ArmView], pairs: list[PairMatches], base_frame: str,
-                       config: ArmCalibrationConfig | None = None, metric_probe: bool = False) -> ArmCalibration:
+                       config: ArmCalibrationConfig | None = None, metric_probe: bool = False,
+                       scene_pairs: list[PairMatches] | None = None) -> ArmCalibration:
     """X, Z, s and every keyframe's T_base_camera from the keyframes' flange and vision poses and the probe matches.
 
     Args:
         views: the keyframes, indexed as the pairs' i and j.
         pairs: the pose chain's probe matches between views (undistorted pixels).
+        scene_pairs: its full-image matches between views, where computed.
         metric_probe: the vision poses are in metres already (probe_size given): s starts at 1 with a prior.
     """
     cfg = config or ArmCalibrationConfig()
@@ -199,10 +217,14 @@ def calibrate_arm_cell(views: list[ArmView], pairs: list[PairMatches], base_fram
     fit, start, why = _consistent_subset(views, fit, cfg, 1.0 if metric_probe else None, source)
     if start is None:
         return ArmCalibration(False, why, base_frame, source=source, n_views=len(fit))
-    problem = _Problem(views, fit, start, pairs, cfg, 1.0 if metric_probe else None)
+    problem = _Problem(views, fit, start, pairs, scene_pairs or [], cfg, 1.0 if metric_probe else None)
     sol = least_squares(problem.residuals, np.zeros(13 + 6 * len(fit)), loss="huber", f_scale=cfg.huber_px,
                         x_scale="jac", method="trf", max_nfev=cfg.max_nfev)
     X, Z, s, base = problem.unpack(sol.x)
+    sigma = _uncertainty(sol.jac, X)
+    why = _underdetermined(sigma, cfg, metric_probe)
+    if why:
+        return ArmCalibration(False, why, base_frame, source=source, n_views=len(fit), start=start)
     for k, v in enumerate(views):
         if k not in base and v.T_base_flange is not None:
             base[k] = v.T_base_flange @ X
@@ -215,7 +237,28 @@ def calibrate_arm_cell(views: list[ArmView], pairs: list[PairMatches], base_fram
     T_base_probe, centre_from = _centred_probe(views, base, Z, s)
     return ArmCalibration(True, f"calibrated from {len(fit)} views", base_frame, X, Z, T_base_probe, centre_from,
                           s, base, source, len(fit), float(np.sqrt(np.mean([g[0] ** 2 for g in gaps]))),
-                          float(1000.0 * np.sqrt(np.mean([g[1] ** 2 for g in gaps]))), reproj, start)
+                          float(1000.0 * np.sqrt(np.mean([g[1] ** 2 for g in gaps]))), reproj, *sigma, start)
+
+
+def _uncertainty(jac, X: np.ndarray) -> tuple[float, float, float]:
+    """1-sigma (X rotation deg, X translation mm, relative scale), worst axis, from the Jacobian at the solution
+    (the residuals are in units of their own sigma: pixels at about 1 px, priors at their stated accuracy)."""
+    J = jac.toarray() if hasattr(jac, "toarray") else np.asarray(jac)
+    cov = np.linalg.pinv(J.T @ J)
+    # xi_X is applied on the right: its translation part is in the camera frame, its length is the same in metres
+    rot = float(np.degrees(np.sqrt(np.max(np.linalg.eigvalsh(cov[0:3, 0:3])))))
+    trans = float(1000.0 * np.sqrt(np.max(np.linalg.eigvalsh(cov[3:6, 3:6]))))
+    return rot, trans, float(np.sqrt(cov[12, 12]))
+
+
+def _underdetermined(sigma: tuple[float, float, float], cfg: ArmCalibrationConfig, metric_probe: bool) -> str:
+    """Why the keyframes do not determine the hand-eye well enough ('' when they do), with the fix."""
+    rot, trans, scale = sigma
+    if trans > cfg.max_sigma_mm or (not metric_probe and scale > cfg.max_sigma_scale):
+        return (f"the keyframes leave the hand-eye undetermined (+-{trans:.0f} mm, scale +-{100 * scale:.1f} %): "
+                f"seen from about one distance, the scale and the camera's offset along its axis trade off; vary the "
+                f"distance to the probe between keyframes (e.g. 0.3 and 0.6 m) or give probe_size")
+    return ""
 
 
 def _centred_probe(views: list[ArmView], base: dict[int, np.ndarray], Z: np.ndarray, s: float) -> tuple[np.ndarray, str]:

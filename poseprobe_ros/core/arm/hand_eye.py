@@ -69,12 +69,15 @@ def closed_form(A: list[np.ndarray], B: list[np.ndarray], scale: float | None = 
         rows.append(lhs)
         rhs.append(-Ma[:3, 3])
     M, y = np.vstack(rows), np.concatenate(rhs)
-    if scale is None:
+    # the lengths of the motions, flange against camera: a rough scale that cannot collapse (it ignores the lever arm)
+    rough = sum(np.linalg.norm(M[:3, 3]) for _, _, M in motions_a) / max(
+        sum(np.linalg.norm(M[:3, 3]) for _, _, M in motions_b), 1e-12)
+    s = float(scale) if scale is not None else None
+    if s is None:
         sol, *_ = np.linalg.lstsq(M, y, rcond=None)
-        t_X, s = sol[:3], float(sol[3])
-    else:
-        s = float(scale)
-        t_X, *_ = np.linalg.lstsq(M[:, :3], y - s * M[:, 3], rcond=None)
+        # keyframes at one distance from the probe leave (t_X, s) a line of solutions reaching s = 0
+        s = float(sol[3]) if 0.5 * rough < sol[3] < 2.0 * rough else rough
+    t_X, *_ = np.linalg.lstsq(M[:, :3], y - s * M[:, 3], rcond=None)
     X = np.eye(4)
     X[:3, :3], X[:3, 3] = R_X, t_X
     Z = mean_pose([Ai @ X @ np.linalg.inv(scaled(Bi, s)) for Ai, Bi in zip(A, B)])

@@ -1,0 +1,68 @@
+"""The joint refinement beats the closed form from noisy vision poses, and wrong or missing vision is handled."""
+import numpy as np
+from scipy.spatial.transform import Rotation
+from arm_scene import arm_scene, arm_views, matches, rigid
+
+from poseprobe_ros.core.arm import calibrate_arm_cell
+
+
+def _gap(a, b):
+    rot = np.degrees(np.linalg.norm(Rotation.from_matrix(a[:3, :3].T @ b[:3, :3]).as_rotvec()))
+    return rot, 1000.0 * np.linalg.norm(a[:3, 3] - b[:3, 3])
+
+
+def _fk_noise(seed=5):
+    rng = np.random.default_rng(seed)
+    return lambda A: A @ rigid(np.radians(0.05) * rng.normal(0, 1, 3) / np.sqrt(3), 5e-4 * rng.normal(0, 1, 3) / np.sqrt(3))
+
+
+def test_refinement_recovers_the_hand_eye_from_noisy_vision():
+    scene = arm_scene(n_views=4)
+    views = arm_views(scene, vision_rot_deg=1.0, vision_trans_frac=0.02, flange_noise=_fk_noise())
+    cal = calibrate_arm_cell(views, matches(scene), "base_link")
+    assert cal.ok, cal.reason
+    start_rot, start_mm = _gap(cal.start.X, scene.X)
+    rot, mm = _gap(cal.X, scene.X)
+    assert rot < 0.15 and mm < 2.0, (rot, mm, start_rot, start_mm)
+    assert rot < start_rot and mm < start_mm  # the refinement is what reaches the target
+    for k, C in enumerate(scene.cameras):
+        assert _gap(cal.T_base_camera[k], C)[1] < 2.5
+    assert abs(cal.scale / scene.scale - 1) < 0.03  # the probe unit is only as sure as vision: 2 % a view here
+    assert cal.reprojection_px < 1.0 and cal.n_views == 4
+    assert set(cal.source.values()) == {"arm+vision"}
+    assert set(cal.hand_eye_json()) >= {"base_frame", "T_flange_camera", "T_base_probe", "scale_m_per_unit", "n_views",
+                                        "residual_rot_deg", "residual_trans_mm"}
+
+
+def test_a_wrong_vision_pose_is_flagged_and_left_out():
+    scene = arm_scene(n_views=5)
+    views = arm_views(scene, vision_rot_deg=0.3, vision_trans_frac=0.01)
+    views[2].T_probe_camera = views[2].T_probe_camera @ rigid([0, np.radians(25), 0], [0, 0, 0])
+    cal = calibrate_arm_cell(views, [m for m in matches(scene) if 2 not in (m.i, m.j)], "base_link")
+    assert cal.ok and cal.n_views == 4
+    assert "disagrees with the arm" in cal.source[2]
+    assert _gap(cal.T_base_camera[2], scene.cameras[2])[1] < 3.0  # posed by the arm all the same
+
+
+def test_a_view_vision_refused_gets_the_arms_pose():
+    scene = arm_scene(n_views=4)
+    views = arm_views(scene)
+    views[3].T_probe_camera, views[3].vision_note = None, "too few matches"
+    cal = calibrate_arm_cell(views, [m for m in matches(scene) if 3 not in (m.i, m.j)], "base_link")
+    assert cal.ok and cal.source[3] == "arm only: vision refused (too few matches)"
+    assert _gap(cal.T_base_camera[3], scene.cameras[3])[1] < 3.0
+
+
+def test_an_orbit_at_one_distance_is_refused_as_undetermined():
+    scene = arm_scene(n_views=4, distances=[0.5] * 4)
+    cal = calibrate_arm_cell(arm_views(scene, vision_rot_deg=1.0, vision_trans_frac=0.02), matches(scene), "base_link")
+    assert not cal.ok and "undetermined" in cal.reason and "vary the distance" in cal.reason
+
+
+def test_no_arm_pose_and_degenerate_motion_are_refusals_with_reasons():
+    scene = arm_scene(n_views=3)
+    views = arm_views(scene)
+    views[1].T_base_flange, views[1].arm_note = None, "image stamp outside the flange poses' range"
+    cal = calibrate_arm_cell(views, matches(scene), "base_link")
+    assert not cal.ok and "at least 3" in cal.reason
+    assert cal.source[1].startswith("no pose: image stamp outside")
