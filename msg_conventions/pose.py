@@ -1,8 +1,9 @@
-"""geometry_msgs Pose / PoseStamped / PoseArray <-> 4x4 T_<to>_<from> matrices.
+"""geometry_msgs Pose / PoseStamped / PoseArray (/ TransformStamped) <-> 4x4 T_<to>_<from> matrices.
 
 Convention: a Pose in frame `header.frame_id` = a is T_a_b of the frame b it
 describes: `position` is b's origin in a, `orientation` is the quaternion in ROS
 order (x, y, z, w), normalised on read; on write the sign is canonical (w >= 0).
+A TransformStamped of T_a_b is tf2's parent a (`header.frame_id`) -> child b (`child_frame_id`).
 """
 from __future__ import annotations
 
@@ -78,6 +79,19 @@ def pose_array_from_matrices(
 ) -> Any:
     """A PoseArray (plain dict, or `msg_class` instance) of several T_a_b in frame a."""
     plain = {"header": header_to_msg(stamp, frame_id), "poses": [pose_from_matrix(T) for T in Ts_a_b]}
+    return fill_message(msg_class, plain) if msg_class is not None else plain
+
+
+def transform_stamped_from_matrix(
+    T_a_b: np.ndarray, stamp: Stamp, parent: str, child: str, msg_class: type | None = None
+) -> Any:
+    """A TransformStamped (plain dict, or `msg_class` instance) of T_a_b: header.frame_id a (parent), child_frame_id b."""
+    pose = pose_from_matrix(T_a_b)
+    plain = {
+        "header": header_to_msg(stamp, parent),
+        "child_frame_id": child,
+        "transform": {"translation": pose["position"], "rotation": pose["orientation"]},
+    }
     return fill_message(msg_class, plain) if msg_class is not None else plain
 
 

@@ -36,6 +36,8 @@ SRV_TRAIN_SCENE = "~/train_scene"
 HAND_EYE = "~/hand_eye"
 PROBE_POSE = "~/probe_pose"
 KEYFRAME_POSES_BASE = "~/keyframe_poses_base"
+# The same calibration as static transforms (tf2_msgs/msg/TFMessage), where tf2_msgs imports.
+TF_STATIC = "/tf_static"
 
 # Message types of the capture topics (full rosbag2 names).
 IMAGE_TYPE = "sensor_msgs/msg/Image"

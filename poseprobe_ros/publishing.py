@@ -4,6 +4,8 @@ Convention: poses are T_probe_camera of the optical frame, `header.frame_id` = t
 probe frame, `header.stamp` = the keyframe image's stamp; renders carry the stamp
 of the pose they were rendered at and the camera's optical frame_id; depth is
 32FC1 metres-or-scene-units along the optical axis (z), 0 where nothing was hit.
+/tf_static (when enabled) carries flange -> camera optical frame (X = T_flange_camera)
+and base -> probe (T_base_probe), as easy_handeye2 publishes a calibration.
 """
 from __future__ import annotations
 
@@ -17,7 +19,12 @@ import numpy as np
 from msg_conventions import topics
 from msg_conventions.camera_info import camera_info_from_intrinsics
 from msg_conventions.image import image_from_array
-from msg_conventions.pose import pose_array_from_matrices, pose_from_matrix, pose_stamped_from_matrix
+from msg_conventions.pose import (
+    pose_array_from_matrices,
+    pose_from_matrix,
+    pose_stamped_from_matrix,
+    transform_stamped_from_matrix,
+)
 from msg_conventions.qos import LATCHED, RELIABLE, RESULTS, QosSpec
 from msg_conventions.stamp import header_to_msg, stamp_from_ns
 from poseprobe_ros.core.types import Stamp
@@ -29,6 +36,7 @@ IMAGE = "sensor_msgs/msg/Image"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 MARKER = "visualization_msgs/msg/Marker"
 DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
+TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 
 # DiagnosticStatus levels.
 LEVEL_OK, LEVEL_WARN, LEVEL_ERROR = 0, 1, 2
@@ -55,6 +63,8 @@ OUTPUT_TOPICS: dict[str, OutputTopic] = {
     "hand_eye": OutputTopic(topics.HAND_EYE, POSE_STAMPED, LATCHED),
     "probe_pose": OutputTopic(topics.PROBE_POSE, POSE_STAMPED, LATCHED),
     "keyframe_poses_base": OutputTopic(topics.KEYFRAME_POSES_BASE, POSE_ARRAY, LATCHED),
+    # tf2_ros StaticTransformBroadcaster's QoS (reliable, transient local, depth 1); only with `tf_static`.
+    "tf_static": OutputTopic(topics.TF_STATIC, TF_MESSAGE, LATCHED),
 }
 
 
@@ -109,6 +119,17 @@ def probe_marker_msg(
     }
 
 
+def tf_static_msg(calibration, stamp: Stamp, flange_frame: str, camera_frame: str, probe_frame: str) -> dict:
+    """TFMessage of the arm calibration: flange -> camera (X), base -> probe (T_base_probe); self-loops left out."""
+    transforms = [
+        transform_stamped_from_matrix(T, stamp, parent, child)
+        for T, parent, child in ((calibration.X, flange_frame, camera_frame),
+                                 (calibration.T_base_probe, calibration.base_frame, probe_frame))
+        if parent and child and parent != child  # tf2 rejects an empty frame or a self transform
+    ]
+    return {"transforms": transforms}
+
+
 def diagnostics_msg(status: SessionStatus, stamp: Stamp, node_name: str) -> dict:
     """DiagnosticArray with one status: state, keyframes, registered views, errors, iteration, losses, counters."""
     values = {
@@ -156,6 +177,7 @@ class MessageOutputs:
         probe_frame: frame_id of poses and the mesh.
         node_name: for the diagnostics status name.
         clock: stamps of messages that have no image stamp (diagnostics, marker, PoseArray).
+        tf_static: also emit the arm calibration as "tf_static" (a TFMessage; needs tf2_msgs where it is published).
     """
 
     def __init__(
@@ -165,12 +187,14 @@ class MessageOutputs:
         node_name: str = "probe_node",
         clock: Callable[[], Stamp] = wall_stamp,
         max_marker_triangles: int = 20000,
+        tf_static: bool = False,
     ) -> None:
         self._emit = emit
         self.probe_frame = probe_frame
         self.node_name = node_name
         self._clock = clock
         self.max_marker_triangles = max_marker_triangles
+        self.tf_static = tf_static
         self._lock = threading.Lock()
 
     def _out(self, key: str, plain: dict) -> None:
@@ -197,8 +221,9 @@ class MessageOutputs:
     def publish_status(self, status: SessionStatus) -> None:
         self._out("diagnostics", diagnostics_msg(status, self._clock(), self.node_name))
 
-    def publish_arm(self, calibration, stamps: list[Stamp], flange_frame: str) -> None:
-        """The arm cell's answer: ~/hand_eye (T_flange_camera), ~/probe_pose and ~/keyframe_poses_base (base frame)."""
+    def publish_arm(self, calibration, stamps: list[Stamp], flange_frame: str,
+                    camera_frame: str = "camera_optical_frame") -> None:
+        """The arm cell's answer: ~/hand_eye (T_flange_camera), ~/probe_pose, ~/keyframe_poses_base, /tf_static."""
         if calibration is None or not calibration.ok:
             return
         stamp, base = (stamps[-1] if stamps else self._clock()), calibration.base_frame
@@ -207,3 +232,5 @@ class MessageOutputs:
             self._emit("probe_pose", pose_stamped_from_matrix(calibration.T_base_probe, stamp, base))
             self._emit("keyframe_poses_base", pose_array_from_matrices(
                 [T for _, T in sorted(calibration.T_base_camera.items())], stamp, base))
+            if self.tf_static:
+                self._emit("tf_static", tf_static_msg(calibration, stamp, flange_frame, camera_frame, self.probe_frame))

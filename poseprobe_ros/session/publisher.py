@@ -49,9 +49,11 @@ class OutputPublisher:
     def arm_cell(self) -> None:
         """Recalibrate the arm cell on the current poses and publish its answer (nothing without flange poses)."""
         calibration = self._arm.update(self._pipeline())
-        if calibration is not None:
-            self._outputs.publish_arm(calibration, [k.frame.stamp for k in self._scheduler.keyframes],
-                                      self._config().flange_frame)
+        keyframes = self._scheduler.keyframes
+        if calibration is not None:  # the camera frame: the images' frame_id, as in the easy_handeye2 YAML
+            camera_frame = keyframes[0].frame.frame_id if keyframes else "camera_optical_frame"
+            self._outputs.publish_arm(calibration, [k.frame.stamp for k in keyframes],
+                                      self._config().flange_frame, camera_frame)
 
     def keyframe_poses(self) -> None:
         self._outputs.publish_keyframe_poses(self._scheduler.published(self._board.fields.iteration))
