@@ -2,10 +2,10 @@
 
 Subscriptions (image, camera_info, probe_mask; QoS adapted to the publishers', qos_overrides win)
 feed the stamp pairing; one worker thread owns the pipeline; results go out through
-`publishing.MessageOutputs`. Callbacks never wait on estimation: the input group only
-pairs and queues, the worker-facing group (services, ~/render_pose) only hands
-requests over; ~/train_scene, whose reply waits for the training, has a group of its
-own. Parameters are declared with defaults and validated on set.
+`publishing.MessageOutputs` (the arm calibration on /tf_static too where tf2_msgs imports).
+Callbacks never wait on estimation: the input group only pairs and queues, the worker-facing
+group (services, ~/render_pose) only hands requests over; ~/train_scene, whose reply waits
+for the training, has a group of its own. Parameters are declared with defaults and validated on set.
 """
 from __future__ import annotations
 
@@ -34,7 +34,7 @@ from poseprobe_ros.core.types import Stamp
 from poseprobe_ros.discovery import DiscoveredSubscriptions, explicit_override
 from poseprobe_ros.keyframes import KeyframeSelectionConfig
 from poseprobe_ros.pairing import InputProblem, PairingConfig, ProblemKind
-from poseprobe_ros.publishing import OUTPUT_TOPICS, MessageOutputs
+from poseprobe_ros.publishing import OUTPUT_TOPICS, TF_MESSAGE, MessageOutputs
 from poseprobe_ros.session import ProbeSession, SessionConfig
 
 NODE_NAME = "probe_node"
@@ -98,12 +98,28 @@ PARAMETERS: dict[str, _Param] = {
     "arm_pose_topic": _Param("node", "arm_pose_topic", "T_base_flange (PoseStamped) of the arm cell (fixed at start-up)",
                              read_only=True),
     "flange_frame": _Param("session", "flange_frame", "frame_id of ~/hand_eye (T_flange_camera)"),
+    "publish_tf_static": _Param("node", "publish_tf_static", "the arm calibration on /tf_static too: flange -> "
+                                "camera, base -> probe (needs tf2_msgs; fixed at start-up)", read_only=True),
     "arm_gap_periods": _Param("arm_track", "gap_periods", "an image in a flange-pose gap longer than this many "
                                                           "periods gets no arm pose"),
     "arm_rot_sigma_deg": _Param("arm", "arm_rot_sigma_deg", "the arm's rotation accuracy (prior of the refinement)"),
     "arm_trans_sigma_mm": _Param("arm", "arm_trans_sigma_mm", "the arm's translation accuracy (prior of the refinement)"),
 }
-_NODE_DEFAULTS = {"output_dir": "poseprobe_results", "diagnostics_period_s": 1.0, "arm_pose_topic": topics.ARM_POSE}
+_NODE_DEFAULTS = {"output_dir": "poseprobe_results", "diagnostics_period_s": 1.0, "arm_pose_topic": topics.ARM_POSE,
+                  "publish_tf_static": True}
+
+
+def tf_message_class() -> tuple[type | None, str]:
+    """(tf2_msgs TFMessage, '') when it imports with its type support, else (None, why /tf_static is off)."""
+    try:
+        from rclpy.type_support import check_for_type_support
+        from tf2_msgs.msg import TFMessage
+
+        check_for_type_support(TFMessage)
+    except Exception as exc:  # not installed, or built without a loadable C type support
+        return None, (f"tf2_msgs does not import ({type(exc).__name__}: {exc}); source a ROS install or run "
+                      "scripts/build_tf2_msgs.sh")
+    return TFMessage, ""
 
 
 def _default(param: _Param) -> Any:
@@ -151,13 +167,7 @@ class ProbeNode(Node):
         self._input_group = MutuallyExclusiveCallbackGroup()
         self._worker_group = MutuallyExclusiveCallbackGroup()
         self._timer_group = MutuallyExclusiveCallbackGroup()
-        self._output_pubs = {
-            key: self.create_publisher(_MSG_CLASSES[t.msgtype], t.name, to_rclpy(t.qos))
-            for key, t in OUTPUT_TOPICS.items()
-        }
-        self._outputs = MessageOutputs(
-            self._emit, probe_frame=config.probe_frame, node_name=self.get_name(), clock=self._now_stamp
-        )
+        self._outputs = self._make_outputs(config)
         if pipeline_factory is None:
             # Import torch and the method here, before any subscription exists: a multi-second import in
             # the worker would hold the GIL while the first messages wait in their callbacks.
@@ -218,6 +228,29 @@ class ProbeNode(Node):
         )
 
     # ---- plumbing ----------------------------------------------------------------------------
+    def _make_outputs(self, config: SessionConfig) -> MessageOutputs:
+        """A publisher per output topic whose message class is here (/tf_static needs tf2_msgs), and their sink."""
+        self._msg_classes = dict(_MSG_CLASSES)
+        tf_static = self._tf_static_class()
+        if tf_static is not None:
+            self._msg_classes[TF_MESSAGE] = tf_static
+        self._output_pubs = {
+            key: self.create_publisher(self._msg_classes[t.msgtype], t.name, to_rclpy(t.qos))
+            for key, t in OUTPUT_TOPICS.items() if t.msgtype in self._msg_classes
+        }
+        return MessageOutputs(self._emit, probe_frame=config.probe_frame, node_name=self.get_name(),
+                              clock=self._now_stamp, tf_static=tf_static is not None)
+
+    def _tf_static_class(self) -> type | None:
+        """TFMessage when /tf_static is wanted and tf2_msgs imports; else None, said once in the log."""
+        if not self._values["publish_tf_static"]:
+            self.get_logger().info("/tf_static off: publish_tf_static is false (~/hand_eye, ~/probe_pose stay)")
+            return None
+        cls, why = tf_message_class()
+        if cls is None:
+            self.get_logger().info(f"/tf_static off: {why} (~/hand_eye, ~/probe_pose stay)")
+        return cls
+
     def _now_stamp(self) -> Stamp:
         sec, nanosec = self.get_clock().now().seconds_nanoseconds()
         return Stamp(int(sec), int(nanosec))
@@ -242,7 +275,7 @@ class ProbeNode(Node):
         if not self.context.ok():
             return  # shutting down: the worker's last outputs have nowhere to go
         try:
-            self._output_pubs[key].publish(fill_message(_MSG_CLASSES[msgtype], plain))
+            self._output_pubs[key].publish(fill_message(self._msg_classes[msgtype], plain))
         except RCLError:
             if self.context.ok():
                 raise
