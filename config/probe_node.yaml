@@ -30,6 +30,7 @@ probe_node:
     pair_timeout_s: 2.0  # an unpaired image or mask is dropped after this
     camera_info_wait_s: 0.5  # wait for a same-stamp camera_info (per-frame infos)
     diagnostics_period_s: 1.0  # period of /diagnostics (fixed at start-up)
+    publish_tf_static: true  # the arm calibration on /tf_static too: flange -> camera, base -> probe (needs tf2_msgs; fixed at start-up)
     # image and probe_mask adapt to their publishers (reliable when every publisher is, else best_effort;
     # keep_last 5, volatile); an explicit override wins, e.g.:
     # qos_overrides./image.subscription.reliability: "best_effort"
