@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # Builds the one-message tf2_msgs package (scripts/tf2_msgs) into the venv, so the node can
 # publish /tf_static; tf2_msgs has no PyPI wheel. A no-op when tf2_msgs already imports.
-# Exit 0: importable (built now or before). Otherwise the last stderr line says why not.
+# Exit 0: importable (built now or before); else the last stderr line says why not. POSEPROBE_VENV: another venv.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-venv="$(cd "${VENV:-$root/.venv}" && pwd -P)"
+venv="$(cd "${POSEPROBE_VENV:-$root/.venv}" && pwd -P)"
 py="$venv/bin/python"
 check='from tf2_msgs.msg import TFMessage
 from rclpy.type_support import check_for_type_support
