@@ -30,6 +30,11 @@ probe_node:
     pair_timeout_s: 2.0  # an unpaired image or mask is dropped after this
     camera_info_wait_s: 0.5  # wait for a same-stamp camera_info (per-frame infos)
     diagnostics_period_s: 1.0  # period of /diagnostics (fixed at start-up)
+    arm_pose_topic: "/arm/flange_pose"  # T_base_flange (PoseStamped) of the arm cell (fixed at start-up)
+    flange_frame: "tool0"  # frame_id of ~/hand_eye (T_flange_camera)
+    arm_gap_periods: 3.0  # an image in a flange-pose gap longer than this many periods gets no arm pose
+    arm_rot_sigma_deg: 0.05  # the arm's rotation accuracy (prior of the refinement)
+    arm_trans_sigma_mm: 0.5  # the arm's translation accuracy (prior of the refinement)
     publish_tf_static: true  # the arm calibration on /tf_static too: flange -> camera, base -> probe (needs tf2_msgs; fixed at start-up)
     # image and probe_mask adapt to their publishers (reliable when every publisher is, else best_effort;
     # keep_last 5, volatile); an explicit override wins, e.g.:

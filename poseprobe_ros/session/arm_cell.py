@@ -32,6 +32,8 @@ class ArmCell:
         self.track = FlangeTrack(config().arm_track)
         self.latest: ArmCalibration | None = None
         self.text = "off: no flange pose received"
+        self.total_s = 0.0
+        """Seconds spent calibrating in this session (every recalibration): what the arm cell adds to a run."""
 
     def offer(self, msg: Any) -> None:
         """One geometry_msgs/PoseStamped T_base_flange; a bad one is counted and said, nothing else is lost."""
@@ -52,7 +54,7 @@ class ArmCell:
     def reset(self) -> None:
         with self._lock:
             self.track.clear()
-            self.latest, self.text = None, "off: no flange pose received"
+            self.latest, self.text, self.total_s = None, "off: no flange pose received", 0.0
 
     def views(self, pipeline) -> tuple[list[ArmView], str]:
         """The pipeline's views with their flange poses, and the base frame."""
@@ -77,6 +79,7 @@ class ArmCell:
         calibration = calibrate_arm_cell(views, pipeline.pair_matches(), base_frame, self._config().arm,
                                          metric_probe=pipeline.config.metric, scene_pairs=pipeline.scene_pair_matches())
         calibration.wall_s = time.perf_counter() - t0
+        self.total_s += calibration.wall_s
         with self._lock:
             self.latest = calibration
             self.text = describe(calibration)

@@ -34,8 +34,10 @@ def easy_handeye2_dict(calibration: ArmCalibration, flange_frame: str, camera_fr
 
 
 def write_arm_results(directory: Path, calibration: ArmCalibration | None, stamps: list[Stamp], flange_frame: str,
-                      camera_frame: str, probe_frame: str, mesh: tuple[np.ndarray, np.ndarray] | None) -> None:
-    """The arm cell's files and section; a refusal writes only the section (with its reason)."""
+                      camera_frame: str, probe_frame: str, mesh: tuple[np.ndarray, np.ndarray] | None,
+                      total_s: float | None = None) -> None:
+    """The arm cell's files and section; a refusal writes only the section (with its reason). `total_s`: the
+    session's seconds in every recalibration (the stage time), else this calibration's."""
     if calibration is None:
         return
     directory = Path(directory)
@@ -53,4 +55,6 @@ def write_arm_results(directory: Path, calibration: ArmCalibration | None, stamp
             verts = np.asarray(mesh[0], np.float64) * calibration.scale @ calibration.Z[:3, :3].T + calibration.Z[:3, 3]
             write_mesh_ply(directory / "probe_mesh_base.ply", verts, mesh[1])
         section.update({k: v for k, v in hand_eye.items() if k != "views"})
-    add_metrics_section(directory / "metrics.json", ARM_SECTION, section, stage_s=calibration.wall_s)
+    section["calibration_s"] = calibration.wall_s
+    add_metrics_section(directory / "metrics.json", ARM_SECTION, section,
+                        stage_s=calibration.wall_s if total_s is None else total_s)

@@ -66,7 +66,7 @@ def write_session_results(directory: Path, pipeline, keyframes: Sequence, config
         frames = [k.frame for k in keyframes]
         camera_frame = frames[0].frame_id if frames else "camera"
         write_arm_results(directory, calibration, [e.stamp for e in pipeline.candidate_estimates()],
-                          config.flange_frame, camera_frame, config.probe_frame, pipeline.probe_mesh())
+                          config.flange_frame, camera_frame, config.probe_frame, pipeline.probe_mesh(), arm.total_s)
     if scene is not None:
         write_scene_results(directory, scene, ground_truth, renders=renders)
     elif renders:

@@ -11,20 +11,20 @@ t' = t + e, e ~ N(0, trans_noise_mm) on each base axis.
 """
 from __future__ import annotations
 
-import bisect
 import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from msg_conventions.pose import pose_stamped_from_matrix
 from msg_conventions.stamp import NS_PER_SEC, stamp_to_ns
 from poseprobe_ros.core.errors import ConfigError
 from poseprobe_ros.core.geometry.se3 import invert
 from poseprobe_ros.core.types import Stamp
+from poseprobe_ros.core.arm.track import interpolate
 from poseprobe_ros.synth.capture import Record, SynthCapture, write_records
 
 ARM_TOPIC = "/arm/flange_pose"
@@ -153,18 +153,6 @@ def perturb_pose(rng: np.random.Generator, T: np.ndarray, rot_noise_deg: float, 
     return out
 
 
-def interpolate_pose(T_a: np.ndarray, T_b: np.ndarray, s: float) -> np.ndarray:
-    """The pose a fraction s in [0, 1] of the way from T_a to T_b: slerp of the rotation, linear translation."""
-    if s <= 0.0:
-        return np.array(T_a, dtype=float)
-    if s >= 1.0:
-        return np.array(T_b, dtype=float)
-    out = np.eye(4)
-    out[:3, :3] = Slerp([0.0, 1.0], Rotation.from_matrix([T_a[:3, :3], T_b[:3, :3]]))(s).as_matrix()
-    out[:3, 3] = (1 - s) * T_a[:3, 3] + s * T_b[:3, 3]
-    return out
-
-
 def _half_dwell_ns(key_ns: np.ndarray, dwell_s: float) -> int:
     """Half the hold around each image: dwell_s / 2, at most a quarter of the shortest image gap."""
     half = int(dwell_s * NS_PER_SEC / 2)
@@ -182,7 +170,7 @@ def flange_trajectory(key_ns: np.ndarray, key_T: Sequence[np.ndarray], t_ns: int
         return np.array(key_T[-1], dtype=float)
     start, end = key_ns[i] + half_dwell_ns, key_ns[i + 1] - half_dwell_ns
     u = float(np.clip((t_ns - start) / max(end - start, 1), 0.0, 1.0))
-    return interpolate_pose(key_T[i], key_T[i + 1], u * u * (3 - 2 * u))  # smoothstep: starts and stops at rest
+    return interpolate(key_T[i], key_T[i + 1], u * u * (3 - 2 * u))  # smoothstep: starts and stops at rest
 
 
 def stream_stamps_ns(rng: np.random.Generator, image_ns: Sequence[int], rate_hz: float, margin_s: float) -> np.ndarray:
@@ -216,22 +204,6 @@ def flange_messages(cell: ArmCell, config: ArmConfig) -> list[FlangePose]:
         truth = [flange_trajectory(key_ns, key_T, int(t), half) for t in times]
     return [FlangePose(_ns_stamp(t), perturb_pose(rng, T, config.rot_noise_deg, config.trans_noise_mm))
             for t, T in zip(times, truth)]
-
-
-def interpolate_flange(messages: Sequence[FlangePose], stamp: Stamp, max_gap_periods: float = 3.0) -> np.ndarray | None:
-    """T_base_flange at `stamp` from messages sorted by stamp (exact match or slerp + linear between the
-    neighbours); None outside the stream or in a gap longer than max_gap_periods median periods."""
-    ns = [stamp_to_ns(m.stamp) for m in messages]
-    t = stamp_to_ns(stamp)
-    j = bisect.bisect_left(ns, t)
-    if j < len(ns) and ns[j] == t:
-        return np.array(messages[j].T_base_flange, dtype=float)
-    if j == 0 or j == len(ns):
-        return None
-    if ns[j] - ns[j - 1] > max_gap_periods * float(np.median(np.diff(ns))):
-        return None
-    s = (t - ns[j - 1]) / (ns[j] - ns[j - 1])
-    return interpolate_pose(messages[j - 1].T_base_flange, messages[j].T_base_flange, s)
 
 
 def flange_records(messages: Sequence[FlangePose], base_frame: str, topic: str = ARM_TOPIC) -> list[Record]:

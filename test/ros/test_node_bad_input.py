@@ -44,6 +44,8 @@ def test_bad_input_reported_node_survives_bounded_memory_sigint(dds, tmp_path):
         values = diagnostics.snapshot()
         for kind in ("missing_camera_info", "wrong_encoding", "size_mismatch", "mask_without_image", "bad_camera_info"):
             assert int(values[f"bad_input_{kind}"]) >= 1, (kind, values)
+        # arm poses: NaN, out-of-order and frame-less ones refused and counted; the good one kept
+        assert int(values["arm_poses_received"]) == 4 and int(values["bad_input_bad_arm_pose"]) == 3, values
         # The 4K frames arrived and were judged or dropped by the bounded buffers, never kept.
         handled = int(values["frames_paired"]) + int(values["dropped_unpaired"]) + int(values["bad_input_probe_not_visible"])
         assert handled >= 3, (values, rosutil.tail(pub_log))

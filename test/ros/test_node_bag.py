@@ -20,7 +20,9 @@ from poseprobe_ros.core.evaluation import evaluate_poses  # noqa: E402
 from poseprobe_ros.core.init.trust import TrustConfig  # noqa: E402
 from poseprobe_ros.core.types import Stamp  # noqa: E402
 
-BAG = rosutil.SHARED_BAGS / "synth_box_3view.mcap"
+BAG = rosutil.SHARED_BAGS / "synth_box_arm3.mcap"  # synth_box_3view with the arm's flange poses (exact stamps)
+ARM_TRUTH = rosutil.SHARED_BAGS / "synth_box_arm3_arm.json"
+ARM_TOL_DEG, ARM_TOL_MM = 2.0, 20.0  # plumbing and frames here (few refinement steps); accuracy: test_replay_arm.py
 FIRST_POSE_BOUND_S = 120.0  # from the mask that makes a keyframe confirmable to its first pose (2-core box, loaded)
 ROT_TOL_DEG = 10.0  # catches convention errors (an inverted or transposed pose is off by tens of degrees); accuracy itself is the pipeline tests' job
 REFINE_STEPS = 4
@@ -47,6 +49,9 @@ class Listener:
         sub(CameraInfo, "/probe_node/rendered/camera_info", lambda m: self._add(self.infos, m), to_rclpy(RELIABLE))
         sub(Marker, "/probe_node/probe_marker", lambda m: self._add(self.markers, m), to_rclpy(LATCHED))
         sub(DiagnosticArray, "/diagnostics", lambda m: self._add(self.diags, m), to_rclpy(RELIABLE))
+        self.hand_eye, self.probe_pose = [], []
+        sub(PoseStamped, "/probe_node/hand_eye", lambda m: self._add(self.hand_eye, m), to_rclpy(LATCHED))
+        sub(PoseStamped, "/probe_node/probe_pose", lambda m: self._add(self.probe_pose, m), to_rclpy(LATCHED))
 
     def _add(self, store, msg):
         with self.lock:
@@ -186,6 +191,7 @@ def test_bag_through_node_poses_renders_accuracy_and_sigterm(dds, tmp_path):
         assert [line.split()[0] for line in lines] == [s.to_tum() for s in stamps]
         assert (out_dir / "metrics.json").is_file() and (out_dir / "probe_mesh.ply").is_file()
         assert len(list((out_dir / "renders").glob("keyframe_*_rgb.png"))) == len(stamps)
+        _check_arm_cell(listener, out_dir, stamps, values)
 
         # ~/train_scene: the scene model trains (tiny budget here) and the next render comes from it.
         def number(name, value, kind=ParameterType.PARAMETER_DOUBLE):
@@ -216,3 +222,25 @@ def test_bag_through_node_poses_renders_accuracy_and_sigterm(dds, tmp_path):
     log = node_log.read_text()
     assert code == 0, log[-3000:]
     assert "worker stopped and joined" in log
+
+
+def _check_arm_cell(listener, out_dir, stamps, values) -> None:
+    """The arm poses published beside the camera: ~/hand_eye and ~/probe_pose in their frames, the files, the truth."""
+    import json
+
+    from msg_conventions.pose import matrix_from_pose
+    from scipy.spatial.transform import Rotation
+
+    assert values["arm_poses_received"] == "3" and values["arm_cell"].startswith("calibrated from 3 views"), values
+    with listener.lock:
+        hand_eye, probe_pose = list(listener.hand_eye), list(listener.probe_pose)
+    assert hand_eye and probe_pose
+    assert hand_eye[-1][1].header.frame_id == "tool0" and probe_pose[-1][1].header.frame_id == "base_link"
+    truth = json.loads(ARM_TRUTH.read_text())
+    X, X_true = matrix_from_pose(hand_eye[-1][1].pose), np.array(truth["T_flange_camera"])
+    rot = np.degrees(np.linalg.norm(Rotation.from_matrix(X[:3, :3].T @ X_true[:3, :3]).as_rotvec()))
+    assert rot < ARM_TOL_DEG and 1000 * np.linalg.norm(X[:3, 3] - X_true[:3, 3]) < ARM_TOL_MM
+    saved = json.loads((out_dir / "hand_eye.json").read_text())
+    assert saved["base_frame"] == "base_link" and saved["n_views"] == 3
+    lines = (out_dir / "poses_base_tum.txt").read_text().splitlines()
+    assert [line.split()[0] for line in lines] == [s.to_tum() for s in stamps]

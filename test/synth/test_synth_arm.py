@@ -8,11 +8,12 @@ import pytest
 
 from msg_conventions.pose import matrix_from_pose_stamped
 from msg_conventions.stamp import stamp_to_ns
+from poseprobe_ros.core.arm import FlangeTrack
 from poseprobe_ros.core.geometry.se3 import invert, rotation_angle_deg
 from poseprobe_ros.core.types import Stamp
 from poseprobe_ros.synth import arm_cli
 from poseprobe_ros.synth.arm import (ARM_TOPIC, ArmConfig, arm_cell_for_capture, arm_truth, flange_messages,
-                                     flange_records, interpolate_flange, sample_base_placement, sample_hand_eye)
+                                     flange_records, sample_base_placement, sample_hand_eye)
 from poseprobe_ros.synth.capture import make_capture, write_capture_bag
 
 from shared_paths import SHARED_BAGS
@@ -64,12 +65,16 @@ def test_noise_free_stream_at_an_image_stamp_is_the_keyframe_pose(capture):
     cfg = ArmConfig(seed=7, rate_hz=50.0, rot_noise_deg=0.0, trans_noise_mm=0.0)
     cell = arm_cell_for_capture(capture, cfg)
     msgs = flange_messages(cell, cfg)
+    track = FlangeTrack()  # the product's reader of the stream
+    for m in msgs:
+        assert track.add(stamp_to_ns(m.stamp), "base_link", m.T_base_flange) is None
     for stamp, T_key in zip(cell.stamps, cell.T_base_flange):
-        assert np.allclose(interpolate_flange(msgs, stamp), T_key, atol=1e-9)
+        got = track.at(stamp_to_ns(stamp))
+        assert got.how == "interpolated" and np.allclose(got.T_base_flange, T_key, atol=1e-9)
     # smooth: no jump between consecutive messages beyond what a 50 Hz arm moves
     steps = [_errors(a.T_base_flange, b.T_base_flange) for a, b in zip(msgs, msgs[1:])]
     assert max(s[0] for s in steps) < 3.0 and max(s[1] for s in steps) < 30.0
-    assert interpolate_flange(msgs, Stamp(msgs[0].stamp.sec - 1, 0)) is None
+    assert not track.at(stamp_to_ns(Stamp(msgs[0].stamp.sec - 1, 0))).ok
 
 
 def test_base_placement_and_hand_eye_ranges():
