@@ -4,4 +4,11 @@ The method is "Generic Objects as Pose Probes for Few-shot View Synthesis".
 `poseprobe_ros.core` holds the method and imports no ROS package; the node,
 the bag replay and the ROS message conversions sit around it.
 """
+import os
+
+# numpy/scipy's OpenBLAS threads busy-wait between calls: on a 2-core box they fight torch's threads and each
+# other for the small matrices here (the arm cell's least squares: 29 s -> 4.8 s on a loaded box, BENCHMARKS.md).
+# Set before numpy loads; a user's own setting wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 __version__ = "0.1.0"

@@ -2,8 +2,9 @@
 from __future__ import annotations
 
 import os
-
 import sys
+
+import poseprobe_ros  # noqa: F401 -- first: it sets numpy's BLAS thread count before numpy loads
 
 import pytest
 

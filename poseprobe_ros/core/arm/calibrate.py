@@ -53,6 +53,9 @@ class ArmCalibrationConfig:
     scene_weight: float = 1.0
     """Weight of the full-image (table, background) matches beside the probe's: they break the probe faces'
     planar ambiguity of the relative rotations."""
+    max_residual_matches: int = 1500
+    """Matches kept in all (the most confident of each pair, shared out evenly): the cost of the numeric Jacobian
+    grows with them, the hand-eye's 13 unknowns need far fewer."""
     huber_px: float = 1.5
     silhouette_weight: float = 1.0
     max_nfev: int = 60
@@ -148,9 +151,11 @@ class _Problem:
         self.views, self.fit, self.start, self.cfg, self.scale_prior = views, fit, start, cfg, scale_prior
         col = {k: 13 + 6 * n for n, k in enumerate(fit)}
         self.col = col
-        weighted = [(p, 1.0) for p in pairs] + [(p, cfg.scene_weight) for p in scene_pairs]
-        self.pairs = [(p, w * np.sqrt(np.clip(p.confidence, 1e-3, None))) for p, w in weighted
-                      if p.i in col and p.j in col and len(p.uv_i)]
+        weighted = [(p, w) for p, w in [(p, 1.0) for p in pairs] + [(p, cfg.scene_weight) for p in scene_pairs]
+                    if p.i in col and p.j in col and len(p.uv_i)]
+        cap = max(30, cfg.max_residual_matches // max(len(weighted), 1))
+        self.pairs = [(q, w * np.sqrt(np.clip(q.confidence, 1e-3, None))) for q, w in
+                      ((_most_confident(p, cap), w) for p, w in weighted)]
         with_sil = [k for k in fit if views[k].silhouette is not None] if cfg.silhouette_weight > 0 else []
         self.sil_pairs = [(a, b) for n, a in enumerate(with_sil) for b in with_sil[n + 1:]]
         self.arm_w = np.r_[np.full(3, 1.0 / np.radians(cfg.arm_rot_sigma_deg)),
@@ -187,6 +192,14 @@ class _Problem:
         rot = Rotation.from_matrix(B[:3, :3].T @ P[:3, :3]).as_rotvec() / np.radians(self.cfg.vision_rot_sigma_deg)
         dist = max(np.linalg.norm(B[:3, 3]), 1e-9)
         return np.r_[rot, (P[:3, 3] - B[:3, 3]) / (self.cfg.vision_trans_sigma * dist)]
+
+
+def _most_confident(pair: PairMatches, n: int) -> PairMatches:
+    """The pair's n most confident matches (all of them when it has fewer)."""
+    if len(pair.uv_i) <= n:
+        return pair
+    keep = np.sort(np.argsort(-pair.confidence, kind="stable")[:n])
+    return PairMatches(pair.i, pair.j, pair.uv_i[keep], pair.uv_j[keep], pair.confidence[keep])
 
 
 def _pose_gap(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
