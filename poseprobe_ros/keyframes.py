@@ -25,19 +25,19 @@ from poseprobe_ros.core.types import CameraIntrinsics
 class KeyframeSelectionConfig:
     """Thresholds of stream keyframe selection (views mode only applies `min_mask_fraction`)."""
 
-    max_keyframes: int = 6
+    max_keyframes: int = field(default=6, metadata={"param": True, "range": (1, None)})
     """Keyframes kept at most (the paper's sparse setting is 3-6 views)."""
-    min_mask_fraction: float = 0.005
+    min_mask_fraction: float = field(default=0.005, metadata={"param": True, "range": (0.0, 1.0)})
     """Probe mask area / image area below which the probe counts as not visible."""
-    min_sharpness: float = 5.0
+    min_sharpness: float = field(default=5.0, metadata={"param": True, "range": (0.0, None)})
     """Absolute floor on the variance of the Laplacian (grey levels^2) inside the probe's box."""
-    relative_sharpness: float = 0.5
+    relative_sharpness: float = field(default=0.5, metadata={"param": True, "range": (0.0, None)})
     """A frame sharper than this fraction of the recent frames' median is not blurred."""
     sharpness_window: int = 15
     """Recent frames whose median sharpness is the reference."""
-    min_baseline_deg: float = 15.0
+    min_baseline_deg: float = field(default=15.0, metadata={"param": True, "range": (0.0, 180.0)})
     """Median triangulation angle (rotation removed) to the last keyframe for a new keyframe."""
-    min_matches: int = 30
+    min_matches: int = field(default=30, metadata={"param": True, "range": (0, None)})
     """Fewer verified matches than this to the last keyframe = overlap lost: accepted as a keyframe."""
     n_features: int = 1500
     """ORB features per image for the baseline measurement."""

@@ -64,15 +64,15 @@ class InputProblem:
 class PairingConfig:
     """Bounds and waiting rules of the stamp pairing buffers."""
 
-    buffer_size: int = 8
+    buffer_size: int = field(default=8, metadata={"param": "pair_buffer_size", "range": (1, None)})
     """Most stamps held waiting for their other half (image or mask)."""
-    buffer_mb: float = 160.0
+    buffer_mb: float = field(default=160.0, metadata={"param": "pair_buffer_mb", "above": 0.0})
     """Most raw image+mask bytes held waiting (MiB); the oldest stamp goes first."""
-    pair_timeout_s: float = 2.0
+    pair_timeout_s: float = field(default=2.0, metadata={"param": True, "above": 0.0})
     """An image without its mask (or the reverse) is dropped after this long."""
-    camera_info_wait_s: float = 0.5
+    camera_info_wait_s: float = field(default=0.5, metadata={"param": True, "range": (0.0, None)})
     """How long a paired image waits for a camera_info with its own stamp once per-frame infos were seen."""
-    camera_info_timeout_s: float = 10.0
+    camera_info_timeout_s: float = field(default=10.0, metadata={"param": True, "above": 0.0})
     """A complete image + mask pair with no camera_info at all yet is held this long (not `pair_timeout_s`)
     before it is dropped. Why: a latched camera_info reaches a transient-local subscription only after DDS
     discovery, which took over 2 s on a loaded 2-core box (CI), and the first keyframes were lost."""

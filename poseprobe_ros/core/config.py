@@ -45,7 +45,7 @@ class PipelineConfig:
 
     device: str = "cpu"
     """torch device ("cpu" or "cuda[:n]"); CUDA is never required."""
-    probe_size: float | tuple[float, float, float] | None = None
+    probe_size: float | tuple[float, float, float] | None = field(default=None, metadata={"param": True, "read_only": True})
     """Probe dimensions in metres: a scalar is a cube's side, three values a box's sides. None: unknown,
     outputs are then in probe units (the initial cuboid's longest half side = 1)."""
     matcher: MatcherConfig = field(default_factory=lambda: MatcherConfig(backend="auto", probe_crop_px=640))

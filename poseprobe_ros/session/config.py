@@ -7,7 +7,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from poseprobe_ros.config_tree import check_leaves
 from poseprobe_ros.core.arm import ArmCalibrationConfig, FlangeTrackConfig
+from poseprobe_ros.core.config import PipelineConfig
 from poseprobe_ros.core.errors import ConfigError
 from poseprobe_ros.core.init.trust import TrustConfig
 from poseprobe_ros.core.types import CameraIntrinsics, Stamp
@@ -16,6 +18,10 @@ from poseprobe_ros.pairing import PairingConfig
 
 KEYFRAME_MODES = ("stream", "views")
 DEVICES = ("cpu", "cuda")
+# Field metadata read by config_tree (node parameters, replay_bag --set, validate's ranges).
+_PARAM = {"param": True}
+_NOT_NEGATIVE = {"param": True, "range": (0.0, None)}
+_SCALE = {"param": True, "range": (0.05, 1.0)}
 
 
 class SessionState(str, enum.Enum):
@@ -35,37 +41,40 @@ class SessionState(str, enum.Enum):
 class SessionConfig:
     """Behaviour of the anytime session (the node's parameters and replay's flags map onto these)."""
 
-    keyframe_mode: str = "stream"
+    # The pipeline's device and acceptance threshold are the session's (config_tree sets them through these).
+    CONFIG_ALIASES = {"pipeline.device": "device", "pipeline.trust.accept_confidence": "accept_confidence"}
+
+    keyframe_mode: str = field(default="stream", metadata={"param": True, "choices": KEYFRAME_MODES})
     """'stream': select keyframes from a live stream; 'views': every paired frame is a keyframe."""
-    device: str = "cpu"
+    device: str = field(default="cpu", metadata={"param": True, "choices": DEVICES, "read_only": True})
     """Torch device of the pipeline: 'cpu' or 'cuda'."""
-    accept_confidence: float = TrustConfig.accept_confidence
+    accept_confidence: float = field(default=TrustConfig.accept_confidence, metadata={"param": True, "range": (0.0, 1.0), "read_only": True})
     """A keyframe's pose is published only at this confidence or above (core/init/trust.py)."""
-    probe_frame: str = "probe"
+    probe_frame: str = field(default="probe", metadata=_PARAM)
     """frame_id of published poses, renders' poses and the probe mesh (the probe's centre)."""
-    max_refine_steps: int = 30
+    max_refine_steps: int = field(default=30, metadata={"param": True, "range": (-1, None)})
     """Refinement steps run after the latest keyframe arrived; 0 = none, -1 = keep refining (anytime)."""
-    refine_chunk_steps: int = 20
+    refine_chunk_steps: int = field(default=20, metadata={"param": True, "range": (1, None)})
     """Steps per refine() call; poses and renders are re-published between chunks."""
-    min_views_to_refine: int = 2
+    min_views_to_refine: int = field(default=2, metadata=_PARAM)
     """Registered keyframes needed before joint refinement starts."""
-    queue_size: int = 2
+    queue_size: int = field(default=2, metadata={"param": True, "range": (1, None)})
     """Paired frames waiting for the worker in stream mode (bounded; oldest dropped)."""
     block_when_full: bool = False
     """Producers wait for room instead of dropping (replay as fast as possible)."""
-    selection_period_s: float = 0.25
+    selection_period_s: float = field(default=0.25, metadata=_NOT_NEGATIVE)
     """Stream mode: at most one candidate frame judged per period while refining."""
-    render_period_s: float = 5.0
+    render_period_s: float = field(default=5.0, metadata=_NOT_NEGATIVE)
     """Least time between renders at the latest keyframe during refinement."""
-    render_scale: float = 0.5
+    render_scale: float = field(default=0.5, metadata=_SCALE)
     """Live renders are made at this fraction of the keyframe's resolution (CPU cost grows with pixels)."""
-    save_render_scale: float = 1.0
+    save_render_scale: float = field(default=1.0, metadata=_SCALE)
     """Renders written by save (results renders/) at this fraction of each view's resolution."""
-    scene_budget_s: float = 120.0
+    scene_budget_s: float = field(default=120.0, metadata={"param": True, "above": 0.0})
     """~/train_scene: wall-clock budget (seconds) of the scene model's training on the registered keyframes."""
-    scene_downscale: int = 2
+    scene_downscale: int = field(default=2, metadata={"param": True, "range": (1, None)})
     """~/train_scene: the scene model trains at 1/N of the keyframes' resolution (CPU cost grows with pixels)."""
-    scene_probe_depth: bool = False
+    scene_probe_depth: bool = field(default=False, metadata=_PARAM)
     """~/train_scene: the probe's estimated shape fills the scene's depth prior on its mask where the plane
     sweep found none (opt-in: it helps as far as that shape is right; core/scene/README.md)."""
     scene_refine_poses: bool = False
@@ -73,9 +82,9 @@ class SessionConfig:
     pipeline's, so live renders at them then disagree slightly with the model)."""
     scene_joint: bool = False
     """~/train_scene: train the learned object branch jointly with the scene (opt-in; core/scene/joint.py)."""
-    pose_period_s: float = 0.5
+    pose_period_s: float = field(default=0.5, metadata=_NOT_NEGATIVE)
     """Least time between pose re-publications from inside a refinement chunk."""
-    mesh_period_s: float = 10.0
+    mesh_period_s: float = field(default=10.0, metadata=_NOT_NEGATIVE)
     """Least time between probe mesh (marker) publications during refinement."""
     pose_change_deg: float = 0.01
     """A pose is re-published when its rotation moved more than this ..."""
@@ -85,51 +94,28 @@ class SessionConfig:
     """Stamp pairing buffers."""
     selection: KeyframeSelectionConfig = field(default_factory=KeyframeSelectionConfig)
     """Stream keyframe selection thresholds (and max_keyframes for both modes)."""
-    flange_frame: str = "tool0"
+    flange_frame: str = field(default="tool0", metadata=_PARAM)
     """The arm's flange frame: header.frame_id of ~/hand_eye (T_flange_camera)."""
     arm_track: FlangeTrackConfig = field(default_factory=FlangeTrackConfig)
     """How far flange poses are interpolated to an image stamp (core/arm/track.py)."""
     arm: ArmCalibrationConfig = field(default_factory=ArmCalibrationConfig)
     """The arm cell's noise levels and refusal thresholds (core/arm/calibrate.py)."""
+    pipeline: PipelineConfig = field(default_factory=PipelineConfig)
+    """The pose pipeline's settings (core/config.py), applied when the pipeline is built; its device and
+    accept_confidence are the session's."""
 
     def validate(self) -> None:
-        """Raise ConfigError naming the field for an out-of-range value."""
-        if self.keyframe_mode not in KEYFRAME_MODES:
-            raise ConfigError(f"keyframe_mode: {self.keyframe_mode!r}, expected one of {KEYFRAME_MODES}")
-        if self.device not in DEVICES:
-            raise ConfigError(f"device: {self.device!r}, expected one of {DEVICES}")
-        if not 0.0 <= self.accept_confidence <= 1.0:
-            raise ConfigError(f"accept_confidence: {self.accept_confidence}, expected 0-1")
+        """Raise ConfigError naming the field for an out-of-range value (ranges and choices: the fields' metadata)."""
+        check_leaves(self)
         if not self.probe_frame:
             raise ConfigError("probe_frame: must not be empty")
         if not self.flange_frame:
             raise ConfigError("flange_frame: must not be empty")
-        if self.arm_track.gap_periods <= 0 or (self.arm_track.max_gap_s is not None and self.arm_track.max_gap_s <= 0):
-            raise ConfigError("arm_gap_periods / arm_max_gap_s: expected > 0")
-        if self.arm.arm_rot_sigma_deg <= 0 or self.arm.arm_trans_sigma_mm <= 0:
-            raise ConfigError("arm_rot_sigma_deg / arm_trans_sigma_mm: expected > 0")
-        if self.selection.max_keyframes < 1:
-            raise ConfigError(f"max_keyframes: {self.selection.max_keyframes}, expected >= 1")
-        if self.max_refine_steps < -1:
-            raise ConfigError(f"max_refine_steps: {self.max_refine_steps}, expected -1, 0 or more")
-        if self.refine_chunk_steps < 1:
-            raise ConfigError(f"refine_chunk_steps: {self.refine_chunk_steps}, expected >= 1")
-        if self.queue_size < 1:
-            raise ConfigError(f"queue_size: {self.queue_size}, expected >= 1")
-        if self.scene_budget_s <= 0:
-            raise ConfigError(f"scene_budget_s: {self.scene_budget_s}, expected > 0")
-        if self.scene_downscale < 1:
-            raise ConfigError(f"scene_downscale: {self.scene_downscale}, expected >= 1")
-        for name in ("render_scale", "save_render_scale"):
-            if not 0.05 <= getattr(self, name) <= 1.0:
-                raise ConfigError(f"{name}: {getattr(self, name)}, expected 0.05..1")
-        for name in ("selection_period_s", "render_period_s", "pose_period_s", "mesh_period_s"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"{name}: {getattr(self, name)}, expected >= 0")
-        if self.pairing.buffer_size < 1 or self.pairing.buffer_mb <= 0:
-            raise ConfigError("pair_buffer_size / pair_buffer_mb: expected > 0")
-        if self.pairing.pair_timeout_s <= 0 or self.pairing.camera_info_wait_s < 0:
-            raise ConfigError("pair_timeout_s > 0 and camera_info_wait_s >= 0 expected")
+
+    def pipeline_config(self) -> PipelineConfig:
+        """The pipeline's settings with the session's device and acceptance threshold."""
+        trust = replace(self.pipeline.trust, accept_confidence=self.accept_confidence)
+        return replace(self.pipeline, device=self.device, trust=trust)
 
 
 @dataclass
@@ -198,10 +184,10 @@ class SessionOutputs(Protocol):
 
 
 def updated_config(config: SessionConfig, **changes) -> SessionConfig:
-    """`config` with `changes` applied (selection and pairing fields by their own names), validated."""
+    """`config` with `changes` applied (whole sections, or selection and pairing fields by their own names), validated."""
     selection = {k: changes.pop(k) for k in list(changes) if hasattr(config.selection, k)}
     pairing = {k: changes.pop(k) for k in list(changes) if hasattr(config.pairing, k)}
-    new = replace(config, selection=replace(config.selection, **selection),
-                  pairing=replace(config.pairing, **pairing), **changes)
+    new = replace(config, selection=replace(changes.pop("selection", config.selection), **selection),
+                  pairing=replace(changes.pop("pairing", config.pairing), **pairing), **changes)
     new.validate()
     return new

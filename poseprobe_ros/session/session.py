@@ -32,12 +32,10 @@ from poseprobe_ros.session.worker import PipelineWorker
 
 
 def default_pipeline_factory(config: SessionConfig):
-    """The real method: `core.pipeline.PoseProbePipeline` on `config.device`."""
-    from poseprobe_ros.core.init.trust import TrustConfig
-    from poseprobe_ros.core.pipeline import PipelineConfig, PoseProbePipeline
+    """The real method: `core.pipeline.PoseProbePipeline` with `config.pipeline` (probe_size) on `config.device`."""
+    from poseprobe_ros.core.pipeline import PoseProbePipeline
 
-    trust = TrustConfig(accept_confidence=config.accept_confidence)
-    return PoseProbePipeline(PipelineConfig(device=config.device, trust=trust))
+    return PoseProbePipeline(config.pipeline_config())
 
 
 class ProbeSession:

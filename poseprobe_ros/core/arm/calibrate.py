@@ -26,9 +26,9 @@ from .probe_centre import hull_centroid
 class ArmCalibrationConfig:
     """Noise levels and refusal thresholds of the arm cell."""
 
-    arm_rot_sigma_deg: float = 0.05
+    arm_rot_sigma_deg: float = field(default=0.05, metadata={"param": True, "above": 0.0})
     """The arm's stated rotation accuracy (forward kinematics), prior of the per-view corrections."""
-    arm_trans_sigma_mm: float = 0.5
+    arm_trans_sigma_mm: float = field(default=0.5, metadata={"param": True, "above": 0.0})
     """The arm's stated translation accuracy."""
     vision_rot_sigma_deg: float = 1.0
     """How far a vision pose's rotation may be off; only places the probe frame (Z, s)."""

@@ -8,7 +8,7 @@ different base frames gets no pose and a reason: a guessed flange pose would cor
 from __future__ import annotations
 
 import bisect
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
@@ -18,9 +18,9 @@ from scipy.spatial.transform import Rotation, Slerp
 class FlangeTrackConfig:
     """How far the track may interpolate."""
 
-    gap_periods: float = 3.0
+    gap_periods: float = field(default=3.0, metadata={"param": "arm_gap_periods", "above": 0.0})
     """A gap between neighbouring messages longer than this many median periods is not interpolated."""
-    max_gap_s: float | None = None
+    max_gap_s: float | None = field(default=None, metadata={"above": 0.0})
     """An explicit gap limit in seconds; overrides gap_periods when set."""
     max_messages: int = 100_000
     """The oldest messages are dropped beyond this (a 500 Hz stream: 200 s)."""
