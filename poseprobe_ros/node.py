@@ -10,17 +10,15 @@ for the training, has a group of its own. Parameters are declared with defaults 
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass, replace
-from typing import Any
-
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseStamped
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy._rclpy_pybind11 import RCLError
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import Marker
@@ -32,12 +30,10 @@ from msg_conventions.qos import ARM_STREAM, RELIABLE, SENSOR_DATA, adapted_strea
 from poseprobe_ros.core.errors import ConfigError, MessageConversionError, PoseProbeError
 from poseprobe_ros.core.types import Stamp
 from poseprobe_ros.discovery import DiscoveredSubscriptions, explicit_override
-from poseprobe_ros.keyframes import KeyframeSelectionConfig
-from poseprobe_ros.pairing import InputProblem, PairingConfig, ProblemKind
+from poseprobe_ros.node_params import NODE_NAME, NodeParameter, config_from_values, node_parameters
+from poseprobe_ros.pairing import InputProblem, ProblemKind
 from poseprobe_ros.publishing import OUTPUT_TOPICS, TF_MESSAGE, MessageOutputs
 from poseprobe_ros.session import ProbeSession, SessionConfig
-
-NODE_NAME = "probe_node"
 
 _MSG_CLASSES = {
     "geometry_msgs/msg/PoseStamped": PoseStamped,
@@ -47,66 +43,6 @@ _MSG_CLASSES = {
     "visualization_msgs/msg/Marker": Marker,
     "diagnostic_msgs/msg/DiagnosticArray": DiagnosticArray,
 }
-
-
-@dataclass(frozen=True)
-class _Param:
-    section: str  # "session", "selection", "pairing", "arm", "arm_track" or "node"
-    field: str
-    description: str
-    read_only: bool = False
-
-
-_SESSION_DEFAULTS = SessionConfig()
-_SELECTION_DEFAULTS = KeyframeSelectionConfig()
-_PAIRING_DEFAULTS = PairingConfig()
-
-# Parameter name -> where its value lives; defaults come from the config dataclasses.
-PARAMETERS: dict[str, _Param] = {
-    "keyframe_mode": _Param("session", "keyframe_mode", "'stream' (select keyframes) or 'views' (every paired frame)"),
-    "max_keyframes": _Param("selection", "max_keyframes", "keyframes kept at most"),
-    "device": _Param("session", "device", "'cpu' or 'cuda' (fixed at start-up)", read_only=True),
-    "accept_confidence": _Param("session", "accept_confidence",
-                                "a pose is published only at this confidence or above (fixed at start-up)", read_only=True),
-    "probe_frame": _Param("session", "probe_frame", "frame_id of poses and the probe mesh"),
-    "output_dir": _Param("node", "output_dir", "folder ~/save writes the results into"),
-    "max_refine_steps": _Param("session", "max_refine_steps", "refinement steps after the latest keyframe; -1 = anytime, no end"),
-    "refine_chunk_steps": _Param("session", "refine_chunk_steps", "steps per refinement chunk (poses re-published between)"),
-    "min_views_to_refine": _Param("session", "min_views_to_refine", "registered keyframes before refinement starts"),
-    "queue_size": _Param("session", "queue_size", "paired frames waiting for the worker (stream mode)"),
-    "selection_period_s": _Param("session", "selection_period_s", "least time between judged stream frames while refining"),
-    "render_period_s": _Param("session", "render_period_s", "least time between renders at the latest keyframe"),
-    "render_scale": _Param("session", "render_scale", "live render resolution / keyframe resolution"),
-    "save_render_scale": _Param("session", "save_render_scale", "~/save renders/ resolution / view resolution"),
-    "scene_budget_s": _Param("session", "scene_budget_s", "~/train_scene: training budget of the scene model (s)"),
-    "scene_downscale": _Param("session", "scene_downscale", "~/train_scene: scene model resolution = keyframes' / N"),
-    "scene_probe_depth": _Param("session", "scene_probe_depth", "~/train_scene: the probe's shape fills the depth prior on its mask"),
-    "pose_period_s": _Param("session", "pose_period_s", "least time between pose re-publications inside a chunk"),
-    "mesh_period_s": _Param("session", "mesh_period_s", "least time between probe marker publications"),
-    "min_mask_fraction": _Param("selection", "min_mask_fraction", "probe area / image area for 'probe visible'"),
-    "min_sharpness": _Param("selection", "min_sharpness", "floor on the variance of the Laplacian (blur)"),
-    "relative_sharpness": _Param("selection", "relative_sharpness", "blurred below this fraction of recent frames' median"),
-    "min_baseline_deg": _Param("selection", "min_baseline_deg", "median triangulation angle to the last keyframe"),
-    "min_matches": _Param("selection", "min_matches", "fewer matches to the last keyframe = overlap lost"),
-    "pair_buffer_size": _Param("pairing", "buffer_size", "stamps held waiting for their image or mask"),
-    "pair_buffer_mb": _Param("pairing", "buffer_mb", "MiB of raw images held waiting"),
-    "pair_timeout_s": _Param("pairing", "pair_timeout_s", "an unpaired image or mask is dropped after this"),
-    "camera_info_wait_s": _Param("pairing", "camera_info_wait_s", "wait for a same-stamp camera_info (per-frame infos)"),
-    "camera_info_timeout_s": _Param("pairing", "camera_info_timeout_s",
-                                    "an image + mask pair with no camera_info at all is dropped after this"),
-    "diagnostics_period_s": _Param("node", "diagnostics_period_s", "period of /diagnostics", read_only=True),
-    "arm_pose_topic": _Param("node", "arm_pose_topic", "T_base_flange (PoseStamped) of the arm cell (fixed at start-up)",
-                             read_only=True),
-    "flange_frame": _Param("session", "flange_frame", "frame_id of ~/hand_eye (T_flange_camera)"),
-    "publish_tf_static": _Param("node", "publish_tf_static", "the arm calibration on /tf_static too: flange -> "
-                                "camera, base -> probe (needs tf2_msgs; fixed at start-up)", read_only=True),
-    "arm_gap_periods": _Param("arm_track", "gap_periods", "an image in a flange-pose gap longer than this many "
-                                                          "periods gets no arm pose"),
-    "arm_rot_sigma_deg": _Param("arm", "arm_rot_sigma_deg", "the arm's rotation accuracy (prior of the refinement)"),
-    "arm_trans_sigma_mm": _Param("arm", "arm_trans_sigma_mm", "the arm's translation accuracy (prior of the refinement)"),
-}
-_NODE_DEFAULTS = {"output_dir": "poseprobe_results", "diagnostics_period_s": 1.0, "arm_pose_topic": topics.ARM_POSE,
-                  "publish_tf_static": True}
 
 
 def tf_message_class() -> tuple[type | None, str]:
@@ -122,46 +58,15 @@ def tf_message_class() -> tuple[type | None, str]:
     return TFMessage, ""
 
 
-def _default(param: _Param) -> Any:
-    source = {
-        "session": _SESSION_DEFAULTS,
-        "selection": _SELECTION_DEFAULTS,
-        "pairing": _PAIRING_DEFAULTS,
-        "arm": _SESSION_DEFAULTS.arm,
-        "arm_track": _SESSION_DEFAULTS.arm_track,
-    }.get(param.section)
-    return _NODE_DEFAULTS[param.field] if source is None else getattr(source, param.field)
-
-
-def config_from_values(values: dict[str, Any]) -> SessionConfig:
-    """SessionConfig from parameter values (validated; ConfigError names the parameter)."""
-    sections: dict[str, dict] = {"session": {}, "selection": {}, "pairing": {}, "arm": {}, "arm_track": {}}
-    for name, value in values.items():
-        param = PARAMETERS[name]
-        if param.section in sections:
-            sections[param.section][param.field] = value
-    config = SessionConfig(
-        **sections["session"],
-        selection=KeyframeSelectionConfig(**sections["selection"]),
-        pairing=PairingConfig(**sections["pairing"]),
-        arm=replace(_SESSION_DEFAULTS.arm, **sections["arm"]),
-        arm_track=replace(_SESSION_DEFAULTS.arm_track, **sections["arm_track"]),
-    )
-    config.validate()
-    return config
-
-
 class ProbeNode(Node):
     """probe_node: camera poses, renders and the probe mesh from image + probe mask streams."""
 
     def __init__(self, pipeline_factory=None, context=None) -> None:
         super().__init__(NODE_NAME, context=context)
-        for name, param in PARAMETERS.items():
-            self.declare_parameter(
-                name, _default(param), ParameterDescriptor(description=param.description, read_only=param.read_only)
-            )
-        self._values = {name: self.get_parameter(name).value for name in PARAMETERS}
-        config = config_from_values(self._values)  # ConfigError at start-up ends main() with one line
+        self._declare_parameters()
+        self._values = {name: self.get_parameter(name).value for name in node_parameters()}
+        settings = config_from_values(self._values)  # ConfigError at start-up ends main() with one line
+        config, self._node_config = settings.session, settings.node
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._input_group = MutuallyExclusiveCallbackGroup()
@@ -182,7 +87,7 @@ class ProbeNode(Node):
                 self.resolve_topic_name(topics.NODE_PROBE_MASK),
                 self.resolve_topic_name(topics.NODE_CAMERA_INFO),
             ),
-            arm_topic=self.resolve_topic_name(str(self._values["arm_pose_topic"])),
+            arm_topic=self.resolve_topic_name(self._node_config.arm_pose_topic),
             **kwargs,
         )
         self._subs = DiscoveredSubscriptions(self, self._input_group, self._log)
@@ -205,7 +110,7 @@ class ProbeNode(Node):
             PoseStamped, topics.RENDER_POSE, self._on_render_pose, 10, callback_group=self._worker_group
         )
         # The arm's flange poses: reliable, deep enough for a 500 Hz stream between two spins.
-        self._subs.subscribe(PoseStamped, str(self._values["arm_pose_topic"]), self.session.offer_flange_pose,
+        self._subs.subscribe(PoseStamped, self._node_config.arm_pose_topic, self.session.offer_flange_pose,
                              ARM_STREAM)
         self.create_service(Trigger, topics.SRV_RESET, self._on_reset, callback_group=self._worker_group)
         self.create_service(Trigger, topics.SRV_SAVE, self._on_save, callback_group=self._worker_group)
@@ -219,7 +124,7 @@ class ProbeNode(Node):
         )
         self.create_timer(0.1, self._on_poll, callback_group=self._timer_group)
         self.create_timer(
-            float(self._values["diagnostics_period_s"]), self._on_diagnostics, callback_group=self._timer_group
+            self._node_config.diagnostics_period_s, self._on_diagnostics, callback_group=self._timer_group
         )
         self.session.start()
         self.get_logger().info(
@@ -228,6 +133,14 @@ class ProbeNode(Node):
         )
 
     # ---- plumbing ----------------------------------------------------------------------------
+    def _declare_parameters(self) -> None:
+        """Every parameter of the tree with its default and descriptor; a bad start-up value is a ConfigError."""
+        for name, param in node_parameters().items():
+            try:
+                self.declare_parameter(name, param.default, _descriptor(param))
+            except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+                raise ConfigError(f"{name}: {' '.join(str(exc).split())}") from None
+
     def _make_outputs(self, config: SessionConfig) -> MessageOutputs:
         """A publisher per output topic whose message class is here (/tf_static needs tf2_msgs), and their sink."""
         self._msg_classes = dict(_MSG_CLASSES)
@@ -243,7 +156,7 @@ class ProbeNode(Node):
 
     def _tf_static_class(self) -> type | None:
         """TFMessage when /tf_static is wanted and tf2_msgs imports; else None, said once in the log."""
-        if not self._values["publish_tf_static"]:
+        if not self._node_config.publish_tf_static:
             self.get_logger().info("/tf_static off: publish_tf_static is false (~/hand_eye, ~/probe_pose stay)")
             return None
         cls, why = tf_message_class()
@@ -350,11 +263,12 @@ class ProbeNode(Node):
 
     # ---- parameters --------------------------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:
+        declared = node_parameters()
         values = dict(self._values)
         for p in params:
-            if p.name not in PARAMETERS:
+            if p.name not in declared:
                 continue  # qos_overrides.* and use_sim_time are rclpy's own
-            if PARAMETERS[p.name].read_only:
+            if declared[p.name].read_only:
                 return SetParametersResult(successful=False, reason=f"{p.name} is fixed at start-up")
             if type(p.value) is not type(values[p.name]):
                 return SetParametersResult(
@@ -362,15 +276,12 @@ class ProbeNode(Node):
                 )
             values[p.name] = p.value
         try:
-            config = config_from_values(values)
+            config = config_from_values(values).session
         except (ConfigError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
-        changes = {}
-        for n, v in values.items():
-            section = PARAMETERS[n].section
-            if v != self._values[n] and section != "node":  # arm settings travel as their whole dataclass
-                changes.update({section: getattr(config, section)} if section in ("arm", "arm_track")
-                               else {PARAMETERS[n].field: v})
+        # the session's changed top-level fields (its sections travel whole); node settings are read when used
+        paths = [declared[n].leaf.path.split(".") for n, v in values.items() if v != self._values[n]]
+        changes = {parts[1]: getattr(config, parts[1]) for parts in paths if parts[0] == "session"}
         self._values = values
         if changes:
             self.session.update_config(**changes)
@@ -380,6 +291,23 @@ class ProbeNode(Node):
     def shutdown(self, timeout: float = 30.0) -> bool:
         """Stop the worker and join it; True when joined."""
         return self.session.stop(timeout)
+
+
+def _descriptor(param: NodeParameter) -> ParameterDescriptor:
+    """The parameter's description, read-only flag, range (numbers) and choices (as additional_constraints)."""
+    leaf = param.leaf
+    descriptor = ParameterDescriptor(description=param.description, read_only=param.read_only,
+                                     additional_constraints=leaf.constraint())
+    lo, hi = leaf.range or (leaf.above, None)
+    if lo is None and hi is None:
+        return descriptor
+    if leaf.type is float:
+        descriptor.floating_point_range = [FloatingPointRange(
+            from_value=float("-inf") if lo is None else float(lo), to_value=float("inf") if hi is None else float(hi))]
+    elif leaf.type is int:
+        descriptor.integer_range = [IntegerRange(from_value=-(2**63) if lo is None else int(lo),
+                                                 to_value=2**63 - 1 if hi is None else int(hi))]
+    return descriptor
 
 
 def main(args: list[str] | None = None) -> int:

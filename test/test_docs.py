@@ -101,3 +101,27 @@ def test_readme_links_stay_inside_the_repository():
     assert "CONTRACT.md" not in text
     for doc in ("docs/bag_format.md", "docs/results_folder.md"):
         assert f"({doc})" in text, f"README.md does not link {doc}"
+
+
+def test_params_file_holds_every_parameter_at_its_default():
+    """config/probe_node.yaml is the tree's: every declared parameter at its default, nothing else, as generated."""
+    import yaml
+
+    from poseprobe_ros.node_params import node_parameters, params_yaml
+
+    path = ROOT / "config" / "probe_node.yaml"
+    values = yaml.safe_load(path.read_text())["probe_node"]["ros__parameters"]
+    defaults = {name: p.default for name, p in node_parameters().items()}
+    assert "probe_size" in defaults and "pair_buffer_size" in defaults
+    differ = {k: (values.get(k), defaults.get(k)) for k in {*values, *defaults} if values.get(k) != defaults.get(k)}
+    assert not differ, f"{path.name} differs from the defaults (file, default): {differ}"
+    assert path.read_text() == params_yaml(), "regenerate: python -m poseprobe_ros.node_params > config/probe_node.yaml"
+
+
+def test_readme_parameter_table_names_every_parameter():
+    from poseprobe_ros.node_params import node_parameters
+
+    text = (ROOT / "README.md").read_text()
+    section = text.split("### Parameters", 1)[1].split("\n### ", 1)[0]
+    missing = [name for name in node_parameters() if f"`{name}`" not in section]
+    assert not missing, f"README.md's parameter table does not name {missing}"
