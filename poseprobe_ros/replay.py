@@ -13,62 +13,72 @@ import os
 import sys
 import threading
 import time
-from dataclasses import dataclass
+import dataclasses
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
 from msg_conventions.topics import CaptureTopics
 from poseprobe_ros.bagio import BagWriter, read_capture_bag, read_raw_bag
+from poseprobe_ros.config_tree import Leaf, describe, find, leaves, parse_assignment, set_leaf
 from poseprobe_ros.bagio.source import message_decoder
 from poseprobe_ros.core.errors import BagError, ConfigError, MessageConversionError, PoseProbeError, RegistrationError
 from poseprobe_ros.core.init.trust import TrustConfig
 from poseprobe_ros.pairing import InputProblem, ProblemKind
 from poseprobe_ros.publishing import OUTPUT_TOPICS, MessageOutputs, resolve_topic
 from poseprobe_ros.session import ProbeSession, SessionConfig, SessionState
-from poseprobe_ros.keyframes import KeyframeSelectionConfig
+from poseprobe_ros.session.config import KEYFRAME_MODES
 
 NODE_NAME = "probe_node"
 # Problems a replay tolerates in stream mode: the stream keyframe selection skips such frames.
 _STREAM_TOLERATED = {ProblemKind.PROBE_NOT_VISIBLE, ProblemKind.EMPTY_MASK}
 
 
+_SCENE = {"scene": True}  # an option that reaches the session only with a scene budget
+
+
 @dataclass
 class ReplayOptions:
-    """Flags of `replay_bag` (defaults = the node's parameters)."""
+    """Flags of `replay_bag` (defaults = the node's parameters); "leaf" metadata names the setting a flag sets."""
 
-    rate: float | None = None
+    rate: float | None = field(default=None, metadata={"above": 0.0})
     """None: as fast as the worker takes frames (no drops); R > 0: R x the recorded rate, dropping like the node."""
-    keyframe_mode: str = "auto"
+    keyframe_mode: str = field(default="auto", metadata={"choices": ("auto", *KEYFRAME_MODES)})
     """'views', 'stream', or 'auto': views when the bag has at most max_keyframes images, else stream."""
-    max_refine_steps: int = 30
+    max_refine_steps: int = field(default=30, metadata={"leaf": "max_refine_steps"})
     """Refinement steps after the last keyframe."""
-    max_keyframes: int = 6
+    max_keyframes: int = field(default=6, metadata={"leaf": "selection.max_keyframes"})
     """Keyframes kept at most."""
-    device: str = "cpu"
+    device: str = field(default="cpu", metadata={"leaf": "device"})
     """'cpu' or 'cuda'."""
-    accept_confidence: float = TrustConfig.accept_confidence
+    accept_confidence: float = field(default=TrustConfig.accept_confidence, metadata={"leaf": "accept_confidence"})
     """A view is reported registered only at this confidence or above (core/init/trust.py)."""
-    render_scale: float = 1.0
+    render_scale: float = field(default=1.0, metadata={"leaf": "save_render_scale"})
     """renders/ at this fraction of each view's resolution."""
     progress: bool = True
     """tqdm progress bars on the terminal."""
-    scene_budget_s: float = 0.0
+    scene_budget_s: float = field(default=0.0, metadata={"leaf": "scene_budget_s", "range": (0.0, None), **_SCENE})
     """> 0: after the poses, train the scene branch for this many seconds on the registered keyframes;
     renders/ then holds the scene model's renders and metrics.json a "scene" section (PSNR/SSIM on
     held-out views when the bag has them). 0: probe renders only."""
-    scene_downscale: int = 1
+    scene_downscale: int = field(default=1, metadata={"leaf": "scene_downscale", **_SCENE})
     """The scene stage trains and renders at 1/N of the keyframes' resolution."""
-    scene_refine_poses: bool = False
+    scene_refine_poses: bool = field(default=False, metadata={"leaf": "scene_refine_poses", **_SCENE})
     """Refine the keyframe poses with the scene model's losses (off by default, BENCHMARKS.md: on DTU it did not
     improve the pipeline's poses measurably and, with the grid pyramid, worsened their translation).
     `scene_joint` refines them too (with both branches' losses) and takes precedence."""
-    scene_probe_depth: bool = False
+    scene_probe_depth: bool = field(default=False, metadata={"leaf": "scene_probe_depth", **_SCENE})
     """Give the scene stage the probe's depth maps (the pipeline's probe shape seen from each keyframe) as a
     dense depth prior on the probe mask (`stage.fit_scene(probe_depths=...)`; off by default, BENCHMARKS.md)."""
-    scene_joint: bool = False
+    scene_joint: bool = field(default=False, metadata={"leaf": "scene_joint", **_SCENE})
     """Train the paper's learned object branch (SDF probe, built on the pipeline's poses, extents and probe
     matches) jointly with the scene: L = lambda L_Obj + L_Sce on shared poses (`core/scene/joint.py`;
     off by default, BENCHMARKS.md)."""
+    probe_size: float | tuple[float, float, float] | None = field(default=None, metadata={"leaf": "pipeline.probe_size",
+                                                                                              "metavar": "SIDE|X,Y,Z"})
+    """The probe's size in metres: a cube's side or a box's 'x,y,z' (default: unknown, outputs in probe units)."""
+    overrides: tuple[str, ...] = field(default=(), metadata={"flag": False})
+    """`--set key.path=value` assignments to any setting of the tree, applied last (they win over the flags)."""
 
 
 class _BagSink:
@@ -105,6 +115,7 @@ def replay(bag_path: str | os.PathLike, out_dir: str | os.PathLike, options: Rep
     topics = topics or CaptureTopics()
     if options.rate is not None and options.rate <= 0:
         raise ConfigError(f"--rate: {options.rate}, expected > 0")
+    session_config(options, "stream")  # a bad setting fails before the bag is read
     raw = read_raw_bag(bag_path)
     decode = message_decoder(raw)
     inputs = [m for m in raw.messages if m.topic in (topics.image, topics.probe_mask, topics.camera_info,
@@ -116,20 +127,8 @@ def replay(bag_path: str | os.PathLike, out_dir: str | os.PathLike, options: Rep
         raise BagError(f"{bag_path}: no messages on {topics.image} (expected sensor_msgs/msg/Image training views){lost}")
     if damage is not None:
         print("\n".join(damage.lines()), file=sys.stderr, flush=True)
-    mode = _choose_mode(options, n_images)
-    config = SessionConfig(
-        keyframe_mode=mode,
-        device=options.device,
-        accept_confidence=options.accept_confidence,
-        max_refine_steps=options.max_refine_steps,
-        block_when_full=options.rate is None,
-        selection=KeyframeSelectionConfig(max_keyframes=options.max_keyframes),
-        save_render_scale=options.render_scale,
-        render_period_s=30.0,
-        mesh_period_s=60.0,
-        **_scene_settings(options),
-    )
-    config.validate()
+    config = session_config(options, _choose_mode(options, n_images))
+    mode = config.keyframe_mode
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     problems: list[InputProblem] = []
@@ -178,13 +177,18 @@ def replay(bag_path: str | os.PathLike, out_dir: str | os.PathLike, options: Rep
     return out
 
 
-def _scene_settings(options: ReplayOptions) -> dict:
-    """SessionConfig's scene_* fields from the --scene-* flags (none without a scene budget)."""
-    if options.scene_budget_s <= 0:
-        return {}
-    return {"scene_budget_s": options.scene_budget_s, "scene_downscale": options.scene_downscale,
-            "scene_refine_poses": options.scene_refine_poses, "scene_probe_depth": options.scene_probe_depth,
-            "scene_joint": options.scene_joint}
+def session_config(options: ReplayOptions, mode: str) -> SessionConfig:
+    """The session's settings for a replay: the flags' leaves (scene ones with a budget), then every --set."""
+    config = SessionConfig(keyframe_mode=mode, block_when_full=options.rate is None, render_period_s=30.0,
+                           mesh_period_s=60.0)
+    for leaf in leaves(ReplayOptions):
+        target = leaf.meta.get("leaf")
+        if target and (options.scene_budget_s > 0 or not leaf.meta.get("scene")):
+            config = set_leaf(config, target, getattr(options, leaf.name))
+    for assignment in options.overrides:
+        config = set_leaf(config, *parse_assignment(assignment))
+    config.validate()
+    return config
 
 
 def _add_damage_section(out: Path, damage, topics: CaptureTopics) -> None:
@@ -229,7 +233,7 @@ def _feed(session: ProbeSession, inputs, decode, topics: CaptureTopics, options:
 
 
 def _settle(session: ProbeSession, options: ReplayOptions) -> None:
-    budget = max(options.max_refine_steps, 0)
+    budget = max(session.config.max_refine_steps, 0)
     bar = _bar(budget, "refine steps", options.progress) if budget else None
     try:
         while not session.wait_until_settled(timeout=0.5):
@@ -253,30 +257,64 @@ def _bar(total: int, unit: str, enabled: bool):
     return tqdm(total=total, unit=f" {unit}", file=sys.stderr, dynamic_ncols=True, leave=False, disable=None)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (exit code 2), as replay_bag's other errors."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def option_leaves() -> list[Leaf]:
+    """ReplayOptions' flags as leaves; a flag without constraints of its own takes those of the leaf it sets."""
+    out = []
+    for leaf in leaves(ReplayOptions):
+        target = leaf.meta.get("leaf")
+        if target and not {"range", "above", "choices"} & set(leaf.meta):
+            inherited = {k: v for k, v in find(SessionConfig, target).meta.items() if k in ("range", "above", "choices")}
+            leaf = dataclasses.replace(leaf, meta={**inherited, **leaf.meta})
+        if leaf.meta.get("flag", True):
+            out.append(leaf)
+    return out
+
+
+def _add_flag(parser: argparse.ArgumentParser, leaf: Leaf) -> None:
+    """--name for a leaf (bools: --name when off by default, --no-name when on); help = its docstring."""
+    name, text = leaf.name.replace("_", "-"), leaf.description.replace("%", "%%")
+    if leaf.type is bool:
+        parser.add_argument(f"--no-{name}" if leaf.default else f"--{name}", dest=leaf.name,
+                            help=f"turn off: {text}" if leaf.default else text,
+                            action="store_false" if leaf.default else "store_true")
+        return
+
+    def convert(value: str):
+        try:
+            return leaf.convert(value)
+        except ConfigError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    metavar = leaf.meta.get("metavar") or ("{" + ",".join(leaf.choices) + "}" if leaf.choices
+                                           else leaf.type_name().split(" ")[0].upper())
+    parser.add_argument(f"--{name}", dest=leaf.name, type=convert, default=leaf.default, metavar=metavar,
+                        help=f"{text} (default: %(default)s)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="replay_bag", description=__doc__.splitlines()[0])
+    """replay_bag's flags, generated from ReplayOptions; --set for any leaf, all of them listed in --help."""
+    p = _Parser(prog="replay_bag", description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter,
+                epilog="settings for --set PATH=VALUE (the node's parameters are among them):\n" + describe(SessionConfig))
     p.add_argument("bag", help="capture bag: an .mcap file or a rosbag2 directory")
     p.add_argument("--out", required=True, help="results folder to write")
-    p.add_argument("--rate", type=float, default=None, help="replay at R x the recorded rate (default: as fast as possible)")
-    p.add_argument("--keyframe-mode", choices=("auto", "views", "stream"), default="auto")
-    p.add_argument("--max-refine-steps", type=int, default=ReplayOptions.max_refine_steps)
-    p.add_argument("--max-keyframes", type=int, default=ReplayOptions.max_keyframes)
-    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
-    p.add_argument("--accept-confidence", type=float, default=ReplayOptions.accept_confidence,
-                   help="a view is reported registered only at this confidence or above")
-    p.add_argument("--render-scale", type=float, default=1.0, help="renders/ resolution / view resolution")
-    p.add_argument("--scene-budget-s", type=float, default=0.0,
-                   help="train the scene model this many seconds after the poses (0: off); renders/ then come from it")
-    p.add_argument("--scene-downscale", type=int, default=1, help="scene model resolution = keyframes' / N")
-    p.add_argument("--scene-refine-poses", action="store_true",
-                   help="refine the keyframe poses jointly with the scene model (poses_tum.txt keeps the pipeline's)")
-    p.add_argument("--scene-probe-depth", action="store_true",
-                   help="the probe's depth (its estimated shape) as a dense depth prior of the scene model on its mask")
-    p.add_argument("--scene-joint", action="store_true",
-                   help="train the learned object branch jointly with the scene model, on shared poses "
-                        "(L = lambda L_Obj + L_Sce; poses_tum.txt keeps the pipeline's)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    for leaf in option_leaves():
+        _add_flag(p, leaf)
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE",
+                   help="set any setting listed below, e.g. --set selection.min_baseline_deg=10 (repeatable; wins)")
     return p
+
+
+def options_from_args(args: argparse.Namespace) -> ReplayOptions:
+    """ReplayOptions from parsed flags."""
+    return ReplayOptions(**{leaf.name: getattr(args, leaf.name) for leaf in option_leaves()},
+                         overrides=tuple(args.overrides))
 
 
 def print_summary(out: Path) -> None:
@@ -321,21 +359,7 @@ def print_summary(out: Path) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point `replay_bag`: 0 on success; on bad input one line on stderr and exit code 2."""
     args = build_parser().parse_args(argv)
-    options = ReplayOptions(
-        rate=args.rate,
-        keyframe_mode=args.keyframe_mode,
-        max_refine_steps=args.max_refine_steps,
-        max_keyframes=args.max_keyframes,
-        device=args.device,
-        accept_confidence=args.accept_confidence,
-        render_scale=args.render_scale,
-        progress=not args.no_progress,
-        scene_budget_s=args.scene_budget_s,
-        scene_downscale=args.scene_downscale,
-        scene_refine_poses=args.scene_refine_poses,
-        scene_probe_depth=args.scene_probe_depth,
-        scene_joint=args.scene_joint,
-    )
+    options = options_from_args(args)
     try:
         out = replay(args.bag, args.out, options)
     except PoseProbeError as exc:
