@@ -5,7 +5,8 @@ feed the stamp pairing; one worker thread owns the pipeline; results go out thro
 `publishing.MessageOutputs` (the arm calibration on /tf_static too where tf2_msgs imports).
 Callbacks never wait on estimation: the input group only pairs and queues, the worker-facing
 group (services, ~/render_pose) only hands requests over; ~/train_scene, whose reply waits
-for the training, has a group of its own. Parameters are declared with defaults and validated on set.
+for the training, has a group of its own. Parameters come from the configuration tree (node_params.py):
+declared with defaults, descriptions and ranges, validated on set.
 """
 from __future__ import annotations
 
@@ -263,6 +264,7 @@ class ProbeNode(Node):
 
     # ---- parameters --------------------------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:
+        """Validate the new values as a whole tree; hand the changed session sections to the session."""
         declared = node_parameters()
         values = dict(self._values)
         for p in params:
