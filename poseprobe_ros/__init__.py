@@ -7,8 +7,7 @@ the bag replay and the ROS message conversions sit around it.
 import os
 
 # numpy/scipy's OpenBLAS threads busy-wait between calls: on a 2-core box they fight torch's threads and each
-# other for the small matrices here (the arm cell's least squares: 29 s -> 4.8 s on a loaded box, BENCHMARKS.md).
-# Set before numpy loads; a user's own setting wins.
+# other for the small matrices here (BENCHMARKS.md, "BLAS threads"). Set before numpy loads; a user's setting wins.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 __version__ = "0.1.0"
