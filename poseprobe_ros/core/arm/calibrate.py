@@ -111,10 +111,10 @@ class ArmCalibration:
         """hand_eye.json of CONTRACT.md section 3."""
         return {"base_frame": self.base_frame, "T_flange_camera": self.X.tolist(),
                 "T_base_probe": self.T_base_probe.tolist(), "T_base_probe_frame": self.Z.tolist(),
-                "probe_centre_from": self.centre_from, "scale_m_per_unit": self.scale, "n_views": self.n_views, "residual_rot_deg": self.residual_rot_deg,
-                "residual_trans_mm": self.residual_trans_mm, "reprojection_px": self.reprojection_px,
-                "sigma_rot_deg": self.sigma_rot_deg, "sigma_trans_mm": self.sigma_trans_mm,
-                "sigma_scale": self.sigma_scale,
+                "probe_centre_from": self.centre_from, "scale_m_per_unit": self.scale, "n_views": self.n_views,
+                "residual_rot_deg": self.residual_rot_deg, "residual_trans_mm": self.residual_trans_mm,
+                "reprojection_px": self.reprojection_px, "sigma_rot_deg": self.sigma_rot_deg,
+                "sigma_trans_mm": self.sigma_trans_mm, "sigma_scale": self.sigma_scale,
                 "views": {v: s for v, s in sorted(self.source.items())}}
 
 
