@@ -171,15 +171,19 @@ def opencv_baselines(track: FlangeTrack, vision: dict[str, np.ndarray], scale: f
 
 
 def run_replay(bag: Path, out: Path, reuse: bool) -> float | None:
-    """replay_bag BAG --out OUT as a subprocess (the product path); its wall seconds, None when reused."""
+    """replay_bag BAG --out OUT as a subprocess (the product path); its wall seconds (with --reuse-runs, those
+    the earlier replay recorded in OUT.seconds, None when there is no such file)."""
+    stamp_file = out.with_suffix(".seconds")
     if reuse and (out / "metrics.json").is_file():
-        return None
+        return float(stamp_file.read_text()) if stamp_file.is_file() else None
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     with open(out.with_suffix(".log"), "w") as log:
         subprocess.run([PYTHON, "-m", "poseprobe_ros.replay", str(bag), "--out", str(out), "--no-progress"],
                        cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "HF_HUB_OFFLINE": "1"})
-    return round(time.perf_counter() - t0, 1)
+    seconds = round(time.perf_counter() - t0, 1)
+    stamp_file.write_text(f"{seconds}\n")
+    return seconds
 
 
 def package_scores(out: Path, truth: dict, scale: float | None) -> dict:
