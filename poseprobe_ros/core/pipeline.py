@@ -23,7 +23,7 @@ from .geometry import se3
 from .geometry.camera import camera_rays, pixel_grid, project, undistort_image, undistort_uv
 from .init.geometric_refine import GeometricRefiner, PairMatches
 from .init.mask_align import align_first_view
-from .init.matching import Matcher, Matches
+from .init.matching import Matcher, Matches, predicted_quarter_turns, turns_starting_with
 from .geometry.epipolar import sampson_px
 from .init.registration import (PosedView, epipolar_support, essential_inliers, lift_pixels, register_view,
                                 scene_relative_candidate)
@@ -372,9 +372,14 @@ class PoseProbePipeline:
             va, vb = self._views[a], self._views[b]
             t0 = time.perf_counter()
             # the in-plane rotation is searched again, not taken from the probe's matches: a low-texture probe's
-            # wrong turn would make these matches agree with its wrong pose
+            # wrong turn would make these matches agree with its wrong pose. Posed views start the search at the turn
+            # their poses predict: only the order changes, a turn is still taken early only at accept_support.
+            turns = None
+            if va.estimate.registered and vb.estimate.registered:
+                first = predicted_quarter_turns(va.estimate.T_probe_camera[:3, :3], vb.estimate.T_probe_camera[:3, :3])
+                turns = turns_starting_with(first, tuple(self._scene_matcher.config.quarter_turns))
             m = self._scene_matcher.match(a, va.frame.rgb, va.frame.mask, b, vb.frame.rgb, vb.frame.mask,
-                                          region="scene")
+                                          region="scene", quarter_turns=turns)
             self._tick("matching", t0)
             self._scene_matches[(a, b)] = Matches(undistort_uv(m.uv_a, va.frame.camera),
                                                   undistort_uv(m.uv_b, vb.frame.camera), m.confidence)

@@ -121,6 +121,20 @@ def unrotate_uv(uv: np.ndarray, quarter_turns: int, width: int, height: int) -> 
     return np.stack([v, height - 1 - u], axis=1)
 
 
+def predicted_quarter_turns(R_a: np.ndarray, R_b: np.ndarray) -> int:
+    """The quarter turn k of image b (np.rot90) that best aligns it with image a, from the cameras' rotations
+    (camera to common frame, x right, y down): the 2D rotation closest to how b's image axes appear in image a."""
+    M = (np.asarray(R_a).T @ np.asarray(R_b))[:2, :2]  # b's u and v axes in camera a's image plane
+    theta = np.degrees(np.arctan2(M[1, 0] - M[0, 1], M[0, 0] + M[1, 1]))  # v down; np.rot90 once turns by -90
+    return int(round(-theta / 90.0)) % 4
+
+
+def turns_starting_with(first: int, turns: tuple[int, ...]) -> tuple[int, ...]:
+    """`turns` with `first` tried first: the search and its acceptance are unchanged, only its order."""
+    first %= 4
+    return (first,) + tuple(k for k in turns if k % 4 != first)
+
+
 MIN_SUPPORT = 16
 """Fewer epipolar-consistent matches than this score 0: eight points fit a fundamental matrix exactly, so a
 handful of wrong matches always 'agree' (on synth_box_3view's pair 0-2 ten wrong ones outscored seven)."""

@@ -77,3 +77,45 @@ def test_learned_matcher_finds_a_quarter_turned_view():
     assert searched.quarter_turns == 3
     assert right(searched) >= 100 and right(searched) > 3 * right(fixed)
     assert right(searched) >= 0.9 * len(searched)
+
+
+def _turned(uv: np.ndarray, k: int, width: int, height: int) -> np.ndarray:
+    """Pixels of the image in np.rot90(image, k): unrotate_uv inverted (it is affine)."""
+    basis = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    back = unrotate_uv(basis, k, width, height)
+    A = np.c_[back[1] - back[0], back[2] - back[0]]  # original = A @ turned + back[0]
+    return (np.linalg.solve(A, (uv - back[0]).T)).T
+
+
+def _image_angle_deg(uv_a: np.ndarray, uv_b: np.ndarray) -> float:
+    """The 2D rotation (degrees) that best maps the centred points uv_b onto uv_a (Procrustes)."""
+    a, b = uv_a - uv_a.mean(0), uv_b - uv_b.mean(0)
+    return float(np.degrees(np.arctan2((b[:, 0] * a[:, 1] - b[:, 1] * a[:, 0]).sum(), (b * a).sum())))
+
+
+@pytest.mark.parametrize("centre_b", [(0.6, 1.4, 1.0), (-1.2, 0.9, 0.4), (1.0, -0.4, 1.5)])
+@pytest.mark.parametrize("roll_b", range(-180, 180, 25))
+def test_predicted_quarter_turns_aligns_the_projected_scene(roll_b, centre_b):
+    """The predicted turn of image b leaves the scene within 45 deg of how image a sees it."""
+    from poseprobe_ros.core.init.matching import predicted_quarter_turns, turns_starting_with
+    from poseprobe_ros.synth.views import look_at
+
+    rng = np.random.default_rng(roll_b + 200)
+    points = rng.uniform(-0.3, 0.3, (200, 3))
+    K, width, height = np.array([[400.0, 0, 240], [0, 400.0, 180], [0, 0, 1]]), 480, 360
+
+    def project(T):
+        p = (points - T[:3, 3]) @ T[:3, :3]
+        uv = p @ K.T
+        return uv[:, :2] / uv[:, 2:]
+
+    T_a = look_at(np.array([1.5, 0.2, 0.8]), np.zeros(3), roll_deg=5.0)
+    T_b = look_at(np.array(centre_b), np.zeros(3), roll_deg=roll_b)
+    uv_a, uv_b = project(T_a), project(T_b)
+    k = predicted_quarter_turns(T_a[:3, :3], T_b[:3, :3])
+    residual = _image_angle_deg(uv_a, _turned(uv_b, k, width, height))
+    unturned = _image_angle_deg(uv_a, uv_b)
+    if abs((unturned % 90.0) - 45.0) > 10.0:  # near 45 deg either neighbour is as good
+        assert abs(residual) < 45.0, (k, residual, unturned)
+    assert turns_starting_with(k, (0, 1, 3, 2))[0] == k
+    assert sorted(turns_starting_with(k, (0, 1, 3, 2))) == [0, 1, 2, 3]
