@@ -522,3 +522,47 @@ def test_save_can_leave_renders_to_the_caller(tmp_path):
         assert (out / "metrics.json").exists() and not (out / "renders").exists()
     finally:
         s.stop(5)
+
+
+class TrustGatedPipeline(ScriptedPipeline):
+    """Test double of the trust check: poses are held back (reported unregistered) until three views are posed, and
+    the second view poses only when retried against a later one (the bundled can bag's second view does)."""
+
+    def __init__(self):
+        super().__init__()
+        self.posed: set = set()
+        self.retries = 0
+
+    def add_view(self, frame):
+        self.views.append(frame.stamp)
+        if len(self.views) != 2:
+            self.posed.add(frame.stamp)
+        return self.estimates()[-1]
+
+    def retry_unregistered(self):
+        self.retries += 1
+        if len(self.posed) >= 2:
+            self.posed.update(self.views)
+        return self.estimates()
+
+    def candidate_estimates(self):
+        return [Est(s, True, self._T(i, 0.0)) if s in self.posed else Est(s, False, None, "PnP failed")
+                for i, s in enumerate(self.views)]
+
+    def estimates(self):
+        if len(self.posed) < 3:
+            return [Est(c.stamp, False, None, "held back: fewer than 3 views vouch") for c in self.candidate_estimates()]
+        return self.candidate_estimates()
+
+
+def test_a_held_back_pose_still_lets_an_earlier_view_register_against_it():
+    s, rec, pipe = session(TrustGatedPipeline())
+    try:
+        stamps = [feed(s, make_msgs(i)) for i in range(3)]
+        assert s.wait_until_settled(20)
+        assert pipe.retries >= 1
+        st = s.status()
+        assert st.keyframes == 3 and st.registered == 3, st
+        assert {p.stamp for p in rec.poses} == set(stamps)
+    finally:
+        assert s.stop(5)

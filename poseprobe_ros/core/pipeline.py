@@ -110,6 +110,7 @@ class PoseProbePipeline:
         self._structure: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # view -> (uv, probe points) from bundle adjustment
         self._adjusted_views: frozenset[int] = frozenset()  # registered views at the last full bundle adjustment
         self._scene_matches: dict[tuple[int, int], Matches] = {}  # full-image matches (undistorted)
+        self._probe_matches: dict[tuple[int, int], Matches] = {}  # probe matches (undistorted): a retry reuses them
         self._trust: dict[int, tuple[float, str]] = {}  # registered view -> (confidence, why), from _assess()
         self._evidence: dict[int, dict] = {}  # registered view -> what its confidence came from
         if getattr(self, "_matcher", None) is None:
@@ -437,13 +438,16 @@ class PoseProbePipeline:
                             0, float(res.iou))
 
     def _match(self, a: int, b: int) -> Matches:
-        """Undistorted probe matches, uv_a in view a and uv_b in view b."""
-        va, vb = self._views[a], self._views[b]
-        t0 = time.perf_counter()
-        m = self._matcher.match(a, va.frame.rgb, va.frame.mask, b, vb.frame.rgb, vb.frame.mask, region="probe")
-        self._tick("matching", t0)
-        return Matches(undistort_uv(m.uv_a, va.frame.camera), undistort_uv(m.uv_b, vb.frame.camera), m.confidence,
-                       m.quarter_turns)
+        """Undistorted probe matches, uv_a in view a and uv_b in view b (computed once per pair: a view that
+        failed is retried against the same posed views when a new one arrives)."""
+        if (a, b) not in self._probe_matches:
+            va, vb = self._views[a], self._views[b]
+            t0 = time.perf_counter()
+            m = self._matcher.match(a, va.frame.rgb, va.frame.mask, b, vb.frame.rgb, vb.frame.mask, region="probe")
+            self._tick("matching", t0)
+            self._probe_matches[(a, b)] = Matches(undistort_uv(m.uv_a, va.frame.camera),
+                                                  undistort_uv(m.uv_b, vb.frame.camera), m.confidence, m.quarter_turns)
+        return self._probe_matches[(a, b)]
 
     def _register_pnp(self, index: int, posed: list[int]) -> ViewEstimate:
         view = self._views[index]

@@ -161,7 +161,8 @@ class PipelineWorker:
             return
         record = self._scheduler.add(item, estimate, verdict)
         self._board.clear_error()
-        if estimate.registered and hasattr(self.pipeline, "retry_unregistered") and self._scheduler.any_unregistered():
+        if (hasattr(self.pipeline, "retry_unregistered") and self._posed(frame.stamp, estimate)
+                and self._scheduler.any_unregistered()):
             self.pipeline.retry_unregistered()  # an earlier view may register against the new one
         if not estimate.registered:
             self._board.reject(f"{frame.stamp}: not registered: {estimate.reason}", "registration_failed")
@@ -171,6 +172,14 @@ class PipelineWorker:
         self.publisher.mesh_dirty = True
         self._board.set_state(SessionState.REFINING if self._scheduler.wants_refinement() else SessionState.IDLE)
         self._board.publish(force=True)
+
+    def _posed(self, stamp, estimate) -> bool:
+        """The pipeline posed this view, whether or not its trust check holds the pose back yet (a held-back pose
+        is still one an earlier view can register against)."""
+        if estimate.registered:
+            return True
+        candidates = getattr(self.pipeline, "candidate_estimates", lambda: [])()
+        return any(c.stamp == stamp and c.registered for c in candidates)
 
     def refine_chunk(self) -> None:
         """One refine() call of up to refine_chunk_steps; poses re-published during it, renders and mesh after."""
