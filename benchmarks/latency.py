@@ -26,18 +26,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from run_header import run_header
+from run_header import git_commit, run_header
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_BAGS = [ROOT / "bags" / "synth_can_3view.mcap", ROOT / "bags" / "synth_can_6view.mcap"]
-
-
-def commit_of(path: Path) -> str:
-    """Short commit of a checkout, "+dirty" with uncommitted tracked changes."""
-    def git(*args: str) -> str:
-        return subprocess.run(["git", *args], cwd=path, capture_output=True, text=True).stdout.strip()
-
-    return git("rev-parse", "--short", "HEAD") + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
 
 
 def replay_once(checkout: Path, bag: Path) -> dict:
@@ -175,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     checkouts = [(c.split("=", 1)[0], Path(c.split("=", 1)[1]).resolve()) for c in args.checkout] or [("head", ROOT)]
     bags = args.bag or DEFAULT_BAGS
-    commits = {label: commit_of(path) for label, path in checkouts}
+    commits = {label: git_commit(path) for label, path in checkouts}
     result = {"command": "benchmarks/latency.py " + " ".join(argv if argv is not None else sys.argv[1:]),
               **run_header(load=True), "out": str(args.out), "runs": []}
     paths = [p.strip() for p in args.paths.split(",") if p.strip()]
