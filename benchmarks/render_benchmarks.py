@@ -1,0 +1,581 @@
+"""Render BENCHMARKS.md's tables from the committed results files, so that its prose and numbers cannot disagree.
+
+Usage:
+    .venv/bin/python benchmarks/render_benchmarks.py           # rewrite every rendered block in place
+    .venv/bin/python benchmarks/render_benchmarks.py --check   # exit 1 and name the blocks that differ
+
+A block is `<!-- rendered: NAME -->` ... `<!-- /rendered -->`; NAME picks a function in RENDERERS, which reads its
+results file(s) and returns the table, after one line per file naming it with its commit and command.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+from typing import Callable
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import trust_report  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks"
+DOC = ROOT / "BENCHMARKS.md"
+BLOCK = re.compile(r"(<!-- rendered: (?P<name>[\w.-]+) -->\n)(?P<body>.*?)(<!-- /rendered -->)", re.S)
+RENDERERS: dict[str, Callable[[], str]] = {}
+
+
+def renderer(fn: Callable[[], str]) -> Callable[[], str]:
+    RENDERERS[fn.__name__.replace("_", "-")] = fn
+    return fn
+
+
+# -- the blocks ------------------------------------------------------------------------------------------------------
+
+def render_text(text: str, renderers: dict[str, Callable[[], str]]) -> tuple[str, list[str]]:
+    """`text` with every block's body replaced by its renderer's output, and the names of the blocks that changed."""
+    changed: list[str] = []
+
+    def replace(m: re.Match) -> str:
+        name = m.group("name")
+        if name not in renderers:
+            raise KeyError(f"no renderer named {name!r} (block in the document)")
+        body = renderers[name]().rstrip("\n") + "\n"
+        if body != m.group("body"):
+            changed.append(name)
+        return m.group(1) + body + m.group(4)
+
+    return BLOCK.sub(replace, text), changed
+
+
+# -- what every table says about its source --------------------------------------------------------------------------
+
+def load(name: str) -> dict:
+    return json.loads((RESULTS / name).read_text())
+
+
+def last_commit(name: str) -> str | None:
+    out = subprocess.run(["git", "log", "--format=%h", "-1", "--", f"benchmarks/{name}"], cwd=ROOT,
+                         capture_output=True, text=True).stdout.strip()
+    return out or None
+
+
+def source(name: str, header: dict | None = None) -> str:
+    """One line: the file, the commit that produced it (or says it is not recorded) and its command."""
+    header = load(name) if header is None and name.endswith(".json") else (header or {})
+    commit = header.get("commit")
+    if commit:
+        commit_text = f"commit {commit}"
+    else:
+        added = last_commit(name)
+        commit_text = "commit not recorded" + (f" (file last committed in {added})" if added else "")
+    command = header.get("command")
+    if command is None and isinstance(header.get("commands"), list):
+        command = "; ".join(header["commands"])
+    command_text = f"`{command}`" if command else "command not recorded in the file"
+    date = f", {header['date']}" if header.get("date") else ""
+    return f"`{name}`: {commit_text}{date}; {command_text}"
+
+
+def sources(*names: str) -> str:
+    return "\n".join(f"- {source(n)}" for n in names) if len(names) > 1 else source(names[0])
+
+
+def f(v, digits: int = 2) -> str:
+    return "–" if v is None else f"{v:.{digits}f}"
+
+
+def table(head: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(head) + " |", "| " + " | ".join("---" for _ in head) + " |"]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def block(names: tuple[str, ...], body: str) -> str:
+    return sources(*names) + "\n\n" + body
+
+
+def short(bag: str) -> str:
+    return bag.removesuffix(".mcap")
+
+
+# -- poses -----------------------------------------------------------------------------------------------------------
+
+@renderer
+def poses_replay() -> str:
+    rows = []
+    for r in load("results_poses_replay.json")["rows"]:
+        if "error" in r:
+            why = re.search(r"view [\d.]+: (.*?)(?: \(registered|$)", r["error"])
+            rows.append([r["bag"], "–", f"0 (refused: {why.group(1) if why else r['error']})", "–", "–", "–", "–",
+                         f(r["wall_s"], 1)])
+            continue
+        rows.append([r["bag"], r["views"], r["registered"], f(r["umeyama_rot_deg"]), f(r["umeyama_trans_x100"]),
+                     f(r["pair_anchored_rot_deg"]), f(r["pair_anchored_trans_x100"]), f(r["wall_s"], 1)])
+    return block(("results_poses_replay.json",), table(
+        ["bag", "views", "reported", "rot um", "trans um", "rot pa", "trans pa", "wall s"], rows))
+
+
+def pose_rows(rows: list[dict], first: bool = True) -> list[list[str]]:
+    out = []
+    for r in rows:
+        if "skipped" in r:
+            out.append([r["bag"], "–", f"skipped: {r['skipped']}"] + [""] * (7 if first else 4))
+            continue
+        cells = [r["bag"], r["views"], r["registered"], f(r["final_umeyama_rot_deg"]), f(r["final_umeyama_trans_x100"]),
+                 f(r["final_pair_anchored_rot_deg"]), f(r["final_pair_anchored_trans_x100"])]
+        if first:
+            cells += [f(r["first_umeyama_rot_deg"]), f(r["first_pose_s"], 1), f(r["final_pose_s"], 1)]
+        out.append(cells)
+    return out
+
+
+@renderer
+def poses() -> str:
+    return block(("results_poses.json",), table(
+        ["bag", "views", "registered", "rot um", "trans um", "rot pa", "trans pa", "first rot um", "first_s", "final_s"],
+        pose_rows(load("results_poses.json")["rows"])))
+
+
+def by_bag(rows: list[dict]) -> dict[str, dict]:
+    return {short(r["bag"]): r for r in rows}
+
+
+def rot_trans(r: dict | None, stage: str = "final") -> str:
+    if r is None:
+        return "–"
+    if r.get(f"{stage}_umeyama_rot_deg") is None:
+        return "– / –"
+    return f"{f(r[f'{stage}_umeyama_rot_deg'])} / {f(r[f'{stage}_umeyama_trans_x100'])}"
+
+
+@renderer
+def fresh_scenes() -> str:
+    data = load("results_session12_rotation.json")["before_search_run_poses"]["result"]["rows"]
+    before = {r["bag"].removesuffix(".mcap").removeprefix("gen_"): r for r in data}
+    rows = []
+    for r in load("results_fresh_scenes.json")["rows"]:
+        kind, seed = r["capture"].split(":")
+        b = before.get(f"{kind}_{seed}")
+        b_cell = "–" if b is None else f"{b['registered']}/{b['views']}" + (
+            f" / {f(b['final_umeyama_rot_deg'])}" if b["final_umeyama_rot_deg"] is not None else "")
+        rows.append([f"{kind} {seed}", b_cell, f"{r['registered']}/{r['views']} / {rot_trans(r)}",
+                     f(r["first_pose_s"], 1), f(r["final_pose_s"], 1)])
+    return block(("results_session12_rotation.json", "results_fresh_scenes.json"), table(
+        ["capture", "before the search (`before_search_run_poses`): registered / rot um",
+         "with the search: registered / rot um / trans um", "first_s", "final_s"], rows))
+
+
+@renderer
+def pair_geometry() -> str:
+    rows = []
+    for r in load("results_pair_geometry.json")["rows"]:
+        if r["bag"] != "synth_toy_3view.mcap":
+            continue
+        p, s = r["probe"], r["scene"]
+        rows.append([f"{r['pair'][0]}-{r['pair'][1]}, {r['turn_deg']} deg",
+                     f"{p['matches']} / {p['right']} / {p['fundamental_support']} / {p['homography_support']}",
+                     f(p["essential_rotation_error_deg"], 1) + " deg", f"{s['matches']} / {s['right']}",
+                     f(s["essential_rotation_error_deg"], 1) + " deg"])
+    return block(("results_pair_geometry.json",), table(
+        ["pair, turn", "probe matches / right / F / H", "E error, probe matches", "crop matches / right",
+         "E error, crop matches"], rows))
+
+
+def fresh_rot(rows: list[dict]) -> list[float]:
+    return [r["final_umeyama_rot_deg"] for r in rows]
+
+
+def mean_under(values: list[float]) -> tuple[str, int]:
+    return f(statistics.mean(values)), sum(v < 0.5 for v in values)
+
+
+@renderer
+def fresh_scene_matches() -> str:
+    out = []
+    for label, name in (("with (default)", "results_fresh_scenes.json"),
+                        ("without", "results_fresh_scenes_no_scene_matches.json")):
+        rows = load(name)["rows"]
+        rot = fresh_rot(rows)
+        mean, under = mean_under(rot)
+        out.append([label] + [f(v) for v in rot] + [mean, f"{under} of {len(rot)}"])
+    captures = [r["capture"].replace(":", " ") for r in load("results_fresh_scenes.json")["rows"]]
+    return block(("results_fresh_scenes.json", "results_fresh_scenes_no_scene_matches.json"),
+                 table(["capture"] + captures + ["mean", "under 0.5"], out))
+
+
+BUNDLED_3 = ("synth_box_3view", "synth_can_3view", "dtu_scan37_3view")
+
+
+@renderer
+def scene_weight() -> str:
+    sweep, poses = load("results_scene_weight_sweep.json"), by_bag(load("results_poses.json")["rows"])
+    fresh_default = load("results_fresh_scenes.json")["rows"]
+    first = load("results_fresh_scenes_no_scene_matches.json")["rows"]
+
+    def fresh_cell(rows: list[dict]) -> str:
+        rot = fresh_rot(rows)
+        mean, under = mean_under(rot)
+        toy = next(r for r in rows if r["capture"] == "toy:123")["final_umeyama_rot_deg"]
+        return f"{mean} ({under} of {len(rot)}; toy 123 {f(toy)})"
+
+    rows = [["1.0 (default)", fresh_cell(fresh_default)] + [rot_trans(poses[b]) for b in BUNDLED_3]]
+    for w in ("0.3", "0.1"):
+        bags = by_bag(sweep["bags"][w]["rows"])
+        rows.append([w, fresh_cell(sweep["fresh"][w]["rows"])] + [rot_trans(bags.get(b)) for b in BUNDLED_3])
+    rows.append(["0 (the first poses)", fresh_cell(first)] + [rot_trans(poses[b], "first") for b in BUNDLED_3])
+    return block(("results_scene_weight_sweep.json", "results_fresh_scenes.json",
+                  "results_fresh_scenes_no_scene_matches.json", "results_poses.json"),
+                 table(["scene_weight", "fresh scenes: mean rot (under 0.5 deg)", "box 3-view", "can 3-view",
+                        "DTU scan37 3-view"], rows))
+
+
+@renderer
+def scene_regate() -> str:
+    data, poses = load("results_scene_regate.json"), by_bag(load("results_poses.json")["rows"])
+    rot = fresh_rot(data["fresh"]["rows"])
+    mean, under = mean_under(rot)
+    lines = [f"Fresh scenes with the re-gate: mean {mean} deg, {under} of {len(rot)} under 0.5 deg.", ""]
+    rows = []
+    for group in ("bags", "bags_6view_session14"):
+        for b, r in by_bag(data[group]["rows"]).items():
+            rows.append([b, f"`{group}`", rot_trans(poses.get(b)), rot_trans(r)])
+    return block(("results_scene_regate.json", "results_poses.json"), "\n".join(lines) + "\n" + table(
+        ["bag", "run in the file", "default (`results_poses.json`)", "re-gate 2 px"], rows))
+
+
+@renderer
+def poses_trust() -> str:
+    before, after = by_bag(load("results_poses.json")["rows"]), load("results_poses_trust.json")["rows"]
+    rows = []
+    for r in after:
+        b = before.get(short(r["bag"]))
+        rows.append([r["bag"], f"{b['registered']} / {rot_trans(b)}" if b else "–",
+                     f"{r['registered']} / {rot_trans(r)}"])
+    return block(("results_poses.json", "results_poses_trust.json"), table(
+        ["bag", "before (`results_poses.json`): reported / rot um / trans um", "with the trust checks"], rows))
+
+
+# -- trust, arm cell, latency (their scripts' own tables) -------------------------------------------------------------
+
+@renderer
+def trust_dev() -> str:
+    return trust_report.report(RESULTS / "results_trust_dev.json")
+
+
+@renderer
+def trust_heldback() -> str:
+    return trust_report.report(RESULTS / "results_trust_heldback.json")
+
+
+@renderer
+def arm_cell_bags() -> str:
+    import arm_cell  # its imports are heavy (OpenCV, the package): only where a block needs it
+
+    return block(("results_arm_cell.json",), arm_cell.markdown_table(load("results_arm_cell.json")))
+
+
+@renderer
+def arm_cell_sweep() -> str:
+    import arm_cell
+
+    return block(("results_arm_cell_sweep.json",), arm_cell.markdown_table(load("results_arm_cell_sweep.json")))
+
+
+@renderer
+def latency_replay() -> str:
+    import latency
+
+    data = load("results_latency.json")
+    body = latency.report(data).split("\n", 2)[2]  # its own first line is replaced by source()
+    return block(("results_latency.json",), body)
+
+
+# -- where a replay's time goes ---------------------------------------------------------------------------------------
+
+PROFILE_ROWS = (
+    ("feature matching, all (`Matcher.match`)", "matching.py:291(match)"),
+    ("- one quarter turn matched (`_match_turned`)", "matching.py:323(_match_turned)"),
+    ("- ALIKED extraction", "aliked.py:753(forward)"),
+    ("- LightGlue", "lightglue.py:486(forward)"),
+    ("registration of a view (`_register`)", "pipeline.py:411(_register)"),
+    ("refinement (`refine`)", "pipeline.py:542(refine)"),
+    ("- full-image matches of the posed pairs (`_scene_pairs`)", "pipeline.py:350(_scene_pairs)"),
+    ("probe ray casting", "raycast.py:26(raycast_surface)"),
+    ("probe renders (`render`)", "pipeline.py:596(render)"),
+    ("results folder (`write_session_results`)", "results_writer.py:53(write_session_results)"),
+)
+
+
+@renderer
+def profile_replay() -> str:
+    text = (RESULTS / "results_profile_replay.txt").read_text()
+    header = text.splitlines()[0].lstrip("# ")
+    rows = []
+    for label, func in PROFILE_ROWS:
+        line = next(ln for ln in text.splitlines() if ln.rstrip().endswith(func))
+        ncalls, _tot, _per, cum = line.split()[:4]
+        rows.append([label, ncalls, cum])
+    return (f"`results_profile_replay.txt`: {header}\n\n"
+            + table(["what (worker thread)", "calls", "cumulative s"], rows))
+
+
+# -- COLMAP -----------------------------------------------------------------------------------------------------------
+
+@renderer
+def colmap() -> str:
+    data, ours = load("results_colmap.json"), by_bag(load("results_poses.json")["rows"])
+    cells: dict[str, dict[str, dict]] = {}
+    for r in data["rows"]:
+        cells.setdefault(short(r["bag"]), {})[r["features"]] = r
+    rows = []
+    for bag, c in cells.items():
+        sift, our = c.get("sift"), c.get("ours")
+        o = ours.get(bag)
+        views = (sift or our)["views"]
+        sift_cell = "–" if sift is None else f"{sift['registered']} / {f(sift['umeyama_rot_deg'])}"
+        our_cell = "–" if our is None else (
+            f"{our['registered']} / {f(our['umeyama_rot_deg'])} / {f(our['umeyama_trans_x100'])} / {f(our['wall_s'], 1)}")
+        o_cell = "–" if o is None else f"{o['registered']} / {f(o['final_umeyama_rot_deg'])}"
+        rows.append([bag, views, sift_cell, our_cell, o_cell])
+    return block(("results_colmap.json", "results_poses.json"), table(
+        ["bag", "views", "COLMAP SIFT: registered / rot um",
+         "COLMAP + our matches: registered / rot um / trans um / wall s",
+         "ours (`results_poses.json`): registered / rot um"], rows))
+
+
+# -- scene branch -----------------------------------------------------------------------------------------------------
+
+def held_out(nv: dict) -> tuple[str, str]:
+    w, wo = nv.get("with_refinement") or {}, nv["without_refinement"]
+    return (f"{f(wo['psnr'])} / {f(w.get('psnr'))}", f"{f(wo['ssim'], 3)} / {f(w.get('ssim'), 3)}")
+
+
+def scene_row(run: dict, poses: str, previous: dict | None) -> list[str]:
+    s = run.get("scene", run)
+    nv = s["novel_view"]
+    psnr, ssim = held_out(nv)
+    prev = "–"
+    if previous is not None:
+        p = previous.get("scene", previous)
+        pw = p["novel_view"]["with_refinement"]
+        prev = (f"{f(p['novel_view']['without_refinement']['psnr'])} / {f(pw['psnr'])}, {f(pw['ssim'], 3)} "
+                f"({p['train_steps']} steps, {f(p['train_wall_s'], 0)} s)")
+    mf = nv["model_free_baselines"]
+    res = "x".join(str(v) for v in s["resolution"])
+    return [run.get("bag", "dtu_scan37_3view.mcap"), poses, res, f"{s['train_steps']} ({f(s['train_wall_s'], 0)} s)",
+            " / ".join(f(v, 1) for v in s["train_view_psnr"]), psnr, ssim, prev,
+            f"{f(mf['mean_colour_psnr'])} / {f(mf['nearest_view_psnr'])}"]
+
+
+def replay_poses(run: dict) -> str:
+    err = run["scene"].get("pose_error")
+    if run["scene"].get("poses_refined") and err:
+        return (f"estimated, poses refined: {f(err['before_scene']['rot_deg'])} -> {f(err['after_scene']['rot_deg'])}"
+                f" deg / {f(err['before_scene']['trans_x100'])} -> {f(err['after_scene']['trans_x100'])}")
+    u = run["pose_errors"]["umeyama"]
+    return f"estimated ({f(u['mean_rot_deg'])} deg / {f(u['mean_trans_x100'])}), poses held"
+
+
+@renderer
+def scene() -> str:
+    gt, replay = load("results_scene.json"), load("results_scene_replay.json")
+    before = by_bag(gt["before"]["runs"])
+    rows = [scene_row(r, "ground truth", before.get(short(r["bag"]))) for r in gt["runs"]]
+    for run in (replay, replay["budget_300s"], replay["with_scene_refine_poses"]):
+        rows.append(scene_row(run, f"{replay_poses(run)}; `{run['command'].split(' --out DIR ')[1]}`",
+                              run.get("before")))
+    return block(("results_scene.json", "results_scene_replay.json"), table(
+        ["bag", "poses", "res.", "steps (train s)", "keyframe PSNR", "held-out PSNR without / with test-time refinement",
+         "SSIM without / with", "the file's `before` (PSNR without / with, SSIM with)",
+         "model-free: mean colour / nearest training image"], rows))
+
+
+@renderer
+def scene_finer_colour() -> str:
+    rows = [scene_row(r, "ground truth", None)[:7] + [f(r["ms_per_step"], 0)]
+            for r in load("results_scene_finer_colour.json")["runs"]]
+    return block(("results_scene_finer_colour.json",), table(
+        ["bag", "poses", "res.", "steps (train s)", "keyframe PSNR", "held-out PSNR without / with", "SSIM without / with",
+         "ms per step"], rows))
+
+
+@renderer
+def scene_step_cost() -> str:
+    data = load("results_scene_step_cost.json")
+    rows = [[k, f(v["ms_per_step"], 0)] for k, v in data["variants"].items()]
+    return block(("results_scene_step_cost.json",), table(["variant", "ms per step"], rows))
+
+
+@renderer
+def probe_depth() -> str:
+    rows = []
+    for r in load("results_probe_depth.json")["runs"]:
+        cells = [r["bag"], r["with_probe_depth"]["priors"].rsplit("probe depth added on ", 1)[1]]
+        for k in ("without", "with_probe_depth"):
+            h = r[k]["held_out"]
+            cells.append(f"{f(h['without_refinement']['psnr'])} / {f(h['with_refinement']['psnr'])}, "
+                         f"{f(h['with_refinement']['ssim'], 3)}")
+        rows.append(cells)
+    return block(("results_probe_depth.json",), table(
+        ["bag", "probe depth added on", "without the prior", "with the prior"], rows))
+
+
+def joint_cell(mode: dict, before: dict | None) -> str:
+    h, e = mode["held_out"], mode["pose_error"]
+    pose = "poses held" if e is None else (
+        f"{f(e['before_scene']['rot_deg'])} -> {f(e['after_scene']['rot_deg'])} / "
+        f"{f(e['before_scene']['trans_x100'])} -> {f(e['after_scene']['trans_x100'])}")
+    cell = f"{pose}; {f(h['without_refinement']['psnr'])} / {f(h['with_refinement']['psnr'])}, " \
+           f"{f(h['with_refinement']['ssim'], 3)}"
+    if before is not None:
+        be, bh = before["pose_error"], before["held_out"]
+        prev = f"{f(bh['without_refinement']['psnr'])} / {f(bh['with_refinement']['psnr'])}" if be is None else (
+            f"-> {f(be['after_scene']['rot_deg'])} / {f(be['after_scene']['trans_x100'])}")
+        cell += f" (`before`: {prev})"
+    return cell
+
+
+@renderer
+def joint() -> str:
+    data = load("results_joint.json")
+    before = by_bag(data["before"]["runs"])
+    rows = []
+    for r in data["runs"]:
+        b = before.get(short(r["bag"]), {})
+        rows.append([r["bag"]] + [joint_cell(r[m], b.get(m)) for m in ("fixed", "scene_refine", "joint")])
+    extra = []
+    for name in ("results_joint_warmup.json", "results_joint_weight01.json"):
+        for r in load(name)["runs"]:
+            extra.append([f"`{name}` {r['bag']}", f"warm-up {r['object_warmup_steps']}, weight {r['object_weight']}",
+                          joint_cell(r["joint"], None)])
+    return block(("results_joint.json", "results_joint_warmup.json", "results_joint_weight01.json"),
+                 table(["bag", "poses held (default)", "refined by the scene's losses (`--scene-refine-poses`)",
+                        "joint, L = L_Obj + L_Sce (`--scene-joint`)"], rows) + "\n\n"
+                 + table(["run", "variant", "joint"], extra))
+
+
+def ablation_rows(rows: list[dict]) -> dict[tuple[str, str], dict]:
+    return {(short(r["bag"]), r["variant"]): r for r in rows}
+
+
+@renderer
+def scene_ablation() -> str:
+    data = load("results_scene_ablation.json")
+    before = ablation_rows(data["before"]["rows"])
+    rows = []
+    for r in data["rows"]:
+        b = before.get((short(r["bag"]), r["variant"]))
+        rows.append([r["variant"], f(r["psnr"]), f(r["ssim"], 3), f(r["train_s"], 0),
+                     "–" if b is None else f"{f(b['psnr'])} / {f(b['ssim'], 3)}"])
+    return block(("results_scene_ablation.json",), table(
+        ["variant", "held-out PSNR", "SSIM", "train s", "the file's `before` (PSNR / SSIM)"], rows))
+
+
+def two_bag_table(first: str, cells: dict[str, dict[str, str]]) -> str:
+    bags = sorted({b for c in cells.values() for b in c})
+    return table([first] + bags, [[v] + [c.get(b, "–") for b in bags] for v, c in cells.items()])
+
+
+@renderer
+def scene_sweeps() -> str:
+    data = load("results_scene_sweeps.json")
+    cells: dict[str, dict[str, str]] = {}
+    for group in ("runs", "before"):
+        runs = data["runs"] if group == "runs" else data["before"]["runs"]
+        for run in runs:
+            for r in run["output"]["rows"]:
+                text = f"{f(r['psnr'])} / {f(r['ssim'], 3)}"
+                cell = cells.setdefault(r["variant"], {})
+                b = short(r["bag"])
+                cell[b] = text if group == "runs" else (cell[b] + f" (`before`: {text})" if b in cell else
+                                                        f"`before`: {text}")
+    return block(("results_scene_sweeps.json",), two_bag_table("variant", cells))
+
+
+@renderer
+def scene_session8() -> str:
+    cells: dict[str, dict[str, str]] = {}
+    for r in load("results_scene_session8.json")["rows"]:
+        cells.setdefault(f"{r['variant']} ({r['code']})", {})[short(r["bag"])] = f"{f(r['psnr'])} / {f(r['ssim'], 3)}"
+    return block(("results_scene_session8.json",), two_bag_table("variant (code)", cells))
+
+
+def output_cells(output: dict) -> list[tuple[str, str]]:
+    """(bag, "PSNR / SSIM" or "PSNR without / with, SSIM with") for one script output of a development-runs file."""
+    if "rows" in output:
+        seed = f", seed {output['seed']}" if output.get("seed") not in (None, 0) else ""
+        return [(short(r["bag"]), f"{f(r['psnr'])} / {f(r['ssim'], 3)}{seed}") for r in output["rows"]]
+    out = []
+    for r in output["runs"]:
+        nv = r["novel_view"]
+        w = nv.get("with_refinement")
+        if nv.get("test_time_steps", 1) and w and w["psnr"] != nv["without_refinement"]["psnr"]:
+            out.append((short(r["bag"]), f"{f(nv['without_refinement']['psnr'])} / {f(w['psnr'])}, {f(w['ssim'], 3)}"))
+        else:
+            out.append((short(r["bag"]), f"{f(nv['without_refinement']['psnr'])} / {f(nv['without_refinement']['ssim'], 3)}"))
+    return out
+
+
+def development_runs(name: str) -> str:
+    rows = []
+    for run in load(name)["runs"]:
+        outputs = run.get("outputs") or [run["output"]]
+        cells = "; ".join(f"{b}: {c}" for o in outputs for b, c in output_cells(o))
+        label = run["what"] + (f" ({run['code']})" if run.get("code") else "")
+        rows.append([label, cells])
+    return block((name,), table(["run (code)", "held-out PSNR / SSIM (full resolution: PSNR without / with, SSIM)"],
+                                rows))
+
+
+@renderer
+def scene_session7() -> str:
+    return development_runs("results_scene_session7.json")
+
+
+@renderer
+def scene_session11() -> str:
+    return development_runs("results_scene_session11.json")
+
+
+@renderer
+def sweep_range_planes() -> str:
+    rows = []
+    for r in load("results_sweep_range_planes.json")["rows"]:
+        normals = ", ".join("(" + ", ".join(f"{c:.2f}" for c in n) + ")" for n in r["plane_normals"])
+        rows.append([r["downscale"], "x".join(map(str, r["resolution"])), f"{r['z_range'][0]}-{r['z_range'][1]}",
+                     r["hypotheses"], f(r["px_per_step"]), normals or "none",
+                     ", ".join(f"{100 * p:.0f} %" for p in r["pixels_with_depth"])])
+    return block(("results_sweep_range_planes.json",), table(
+        ["downscale", "resolution", "depth range", "hypotheses", "px per step", "plane normals found",
+         "pixels with a depth"], rows))
+
+
+# -- command line ----------------------------------------------------------------------------------------------------
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--check", action="store_true", help="change nothing; exit 1 naming the blocks that differ")
+    ap.add_argument("--doc", type=Path, default=DOC)
+    args = ap.parse_args(argv)
+    text = args.doc.read_text()
+    new, changed = render_text(text, RENDERERS)
+    if args.check:
+        if changed:
+            print(f"{args.doc.name}: out of step with the results files: {', '.join(changed)} "
+                  f"(run benchmarks/render_benchmarks.py)", file=sys.stderr)
+            return 1
+        return 0
+    if new != text:
+        args.doc.write_text(new)
+    print(f"rendered {len(BLOCK.findall(text))} blocks, {len(changed)} changed: {', '.join(changed) or 'none'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
