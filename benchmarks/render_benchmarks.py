@@ -77,7 +77,11 @@ def source(name: str, header: dict | None = None) -> str:
     command = header.get("command")
     if command is None and isinstance(header.get("commands"), list):
         command = "; ".join(header["commands"])
-    command_text = f"`{command}`" if command else "command not recorded in the file"
+    runs = header.get("runs")
+    if command is None and isinstance(runs, list) and runs and all("command" in r for r in runs):
+        command_text = "commands: each run's `command` in the file"
+    else:
+        command_text = f"`{command}`" if command else "command not recorded in the file"
     date = f", {header['date']}" if header.get("date") else ""
     return f"`{name}`: {commit_text}{date}; {command_text}"
 
