@@ -87,11 +87,11 @@ def write_scene_results(directory: Path, model: SceneModel, ground_truth: Any = 
     section = dict(model.metrics)
     frames = [downscale_frame(f, model.config.downscale) for f, _ in model.posed]
     requests, held_out = score_scene(model.branch, section, frames, [T for _, T in model.posed], model.config,
-                                     ground_truth)
+                                     ground_truth, depths=model.depths)
     if renders:
         tmp = Path(tempfile.mkdtemp(prefix=".renders.", dir=directory))
         try:
-            write_renders(tmp, model.branch, requests, held_out)
+            write_renders(tmp, model.depths, requests, held_out)
             swap_in(tmp / "renders", directory / "renders")
         finally:
             shutil.rmtree(tmp, ignore_errors=True)

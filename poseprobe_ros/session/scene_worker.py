@@ -24,9 +24,12 @@ Posed = list[tuple[Frame, np.ndarray]]
 
 @dataclass
 class SceneModel:
-    """A trained scene branch, its training metrics, the (frame, T_probe_camera) it trained on, its stage config."""
+    """A trained scene branch, its keyframes' depths (renders go through them: depth NaN where unsupported), its
+    training metrics, the (frame, T_probe_camera) it trained on, its stage config."""
 
     branch: Any
+    depths: Any
+    """core/scene/depth_support.KeyframeDepths of `branch`."""
     metrics: dict
     posed: Posed
     config: Any
@@ -56,6 +59,7 @@ def train_scene_model(posed: Posed, stage_config, log: Callable[[str], None] | N
                       should_stop: Callable[[], bool] | None = None, probe_depths: list | None = None,
                       joint=None) -> SceneModel:
     """Train the scene branch on (frame, T_probe_camera) keyframes; its log lines go into the metrics too."""
+    from poseprobe_ros.core.scene.depth_support import KeyframeDepths
     from poseprobe_ros.core.scene.stage import fit_scene
 
     lines: list[str] = []
@@ -70,7 +74,7 @@ def train_scene_model(posed: Posed, stage_config, log: Callable[[str], None] | N
                                 should_stop=should_stop, probe_depths=probe_depths, joint=joint)
     metrics["keyframes"] = len(posed)
     metrics["log"] = lines
-    return SceneModel(branch, metrics, list(posed), stage_config, time.perf_counter() - t0)
+    return SceneModel(branch, KeyframeDepths(branch), metrics, list(posed), stage_config, time.perf_counter() - t0)
 
 
 class SceneWorker:
@@ -173,8 +177,8 @@ class SceneWorker:
                 self.job.cancel.set()
 
     def render(self, T_probe_camera: np.ndarray, camera: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray] | None:
-        """(rgb, depth) from the adopted model, None without one."""
-        return None if self.model is None else self.model.branch.render(T_probe_camera, camera)
+        """(rgb, depth) from the adopted model (depth NaN where no second keyframe backs it), None without one."""
+        return None if self.model is None else self.model.depths.render(T_probe_camera, camera)
 
     def training_keyframes(self) -> int | None:
         """Keyframes of the training in progress, None when none runs."""

@@ -1,8 +1,9 @@
 """Scene renders (novel-view synthesis outputs): colour and depth PNGs, raw depth .npy, comparison sheets per held-out view.
 
 Convention:
-    * Depth is camera z in probe units (float32 .npy, unscaled); the PNG colour-maps inverse
-      depth (turbo, near = warm) between the 2nd and 98th percentile of the image.
+    * Depth is camera z in probe units (float32 .npy, unscaled), NaN where no second keyframe backs it
+      (core/scene/depth_support.py); the PNG colour-maps inverse depth (turbo, near = warm) between the 2nd
+      and 98th percentile of the image, NaN black.
     * Sheets are render | ground truth | |render - ground truth| side by side (uint8, error x1).
 """
 from __future__ import annotations
@@ -15,7 +16,7 @@ import cv2
 import numpy as np
 
 from ..types import CameraIntrinsics
-from .branch import SceneBranch
+from .depth_support import KeyframeDepths
 
 
 @dataclass
@@ -26,12 +27,6 @@ class RenderRequest:
     T_probe_camera: np.ndarray
     camera: CameraIntrinsics
     reference: np.ndarray | None = None  # [H,W,3] uint8
-
-
-def render_scene(branch: SceneBranch, T_probe_camera: np.ndarray,
-                 camera: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
-    """(rgb uint8 [H,W,3], depth float32 [H,W]) of the scene seen from T_probe_camera (what the node serves)."""
-    return branch.render(T_probe_camera, camera)
 
 
 def colorize_depth(depth: np.ndarray) -> np.ndarray:
@@ -69,12 +64,13 @@ def write_view(out_dir: Path, name: str, rgb: np.ndarray, depth: np.ndarray,
     return paths
 
 
-def write_renders(out_dir: str | os.PathLike, branch: SceneBranch, keyframes: list[RenderRequest],
+def write_renders(out_dir: str | os.PathLike, depths: KeyframeDepths, keyframes: list[RenderRequest],
                   held_out: list | None = None) -> list[Path]:
     """Render every keyframe and write it, then write the held-out renders (already rendered, with sheets).
 
     Args:
         out_dir: results folder; files go to out_dir/renders/.
+        depths: the trained branch's keyframe depths (its renders carry NaN where the depth is unsupported).
         keyframes: training views to render now.
         held_out: `novel_view_eval.HeldOutRender` items (render, depth and reference inside).
     Returns:
@@ -83,7 +79,7 @@ def write_renders(out_dir: str | os.PathLike, branch: SceneBranch, keyframes: li
     target = Path(out_dir) / "renders"
     written: list[Path] = []
     for req in keyframes:
-        rgb, depth = branch.render(req.T_probe_camera, req.camera)
+        rgb, depth = depths.render(req.T_probe_camera, req.camera)
         written += write_view(target, req.name, rgb, depth, req.reference)
     for ho in held_out or []:
         written += write_view(target, ho.name, ho.rgb, ho.depth, ho.reference)

@@ -17,6 +17,7 @@ from ..geometry.se3 import rotation_angle_deg
 from ..novel_view_eval import NovelViewEvalConfig, align_training_poses, evaluate_novel_views, model_free_baselines
 from ..types import CameraIntrinsics, EvalView, Frame, GroundTruth
 from .branch import SceneBranchConfig
+from .depth_support import KeyframeDepths, valid_fraction
 from .joint import JointObject
 from .metrics import psnr
 from .plane_sweep import PlaneSweepConfig, plane_sweep_priors
@@ -336,34 +337,41 @@ def run_scene_stage(frames: Sequence[Frame], poses: Sequence[np.ndarray], out_di
     probe = _probe_priors(frames, probe_depths, cfg)
     frames = [downscale_frame(f, cfg.downscale) for f in frames]
     branch, metrics = _fit_downscaled(frames, poses, cfg, log, probe=probe, joint=joint)
-    keyframes, held_out = score_scene(branch, metrics, frames, poses, cfg, ground_truth, sim3)
-    write_renders(out_dir, branch, keyframes, held_out)
+    depths = KeyframeDepths(branch)
+    keyframes, held_out = score_scene(branch, metrics, frames, poses, cfg, ground_truth, sim3, depths)
+    write_renders(out_dir, depths, keyframes, held_out)
     metrics["wall_s"] = time.perf_counter() - t0
     return metrics, branch
 
 
 def score_scene(branch, metrics: dict, frames: Sequence[Frame], poses: Sequence[np.ndarray],
                 config: SceneStageConfig | None = None, ground_truth: GroundTruth | None = None,
-                sim3=None) -> tuple[list[RenderRequest], list]:
-    """Score a trained branch into `metrics` (train-view PSNR, held-out views with ground truth, pose errors).
+                sim3=None, depths: KeyframeDepths | None = None) -> tuple[list[RenderRequest], list]:
+    """Score a trained branch into `metrics` (train-view PSNR, the share of valid depth, held-out views with ground
+    truth, pose errors).
 
     Args:
         metrics: `fit_scene`'s metrics of `branch` (its "T_probe_camera" are the poses it ends with).
         frames: the keyframes at the stage's resolution; poses: the T_probe_camera it was trained from.
+        depths: the branch's keyframe depths (built here when not given).
     Returns:
-        the keyframe renders to write and the held-out renders (`write_renders` takes both).
+        the keyframe renders to write and the held-out renders, their depth NaN where unsupported (`write_renders`
+        takes both).
     """
     cfg = config or SceneStageConfig()
+    depths = depths or KeyframeDepths(branch)
     if ground_truth is not None and metrics["poses_refined"]:
         metrics["pose_error"] = {"before_scene": _pose_error(frames, poses, ground_truth),
                                  "after_scene": _pose_error(frames, metrics["T_probe_camera"], ground_truth)}
     poses = [np.asarray(T, dtype=np.float64) for T in metrics["T_probe_camera"]]  # refined, when refined
-    keyframes, train_psnr = [], []
+    keyframes, train_psnr, valid = [], [], []
     for i, f in enumerate(frames):
-        rgb, _ = branch.render(poses[i], f.camera)
+        rgb, depth = depths.render(poses[i], f.camera)
         train_psnr.append(psnr(rgb, f.rgb))
+        valid.append(valid_fraction(depth))
         keyframes.append(RenderRequest(f"keyframe_{i:02d}_{f.stamp.to_tum()}", poses[i], f.camera, f.rgb))
     metrics["train_view_psnr"] = train_psnr
+    metrics["depth_valid_fraction"] = {"keyframes": valid, "held_out": []}
     held_out = []
     gt_train = [] if ground_truth is None else [ground_truth.T_world_camera.get(f.stamp) for f in frames]
     if ground_truth is None or not ground_truth.eval_views:
@@ -375,5 +383,7 @@ def score_scene(branch, metrics: dict, frames: Sequence[Frame], poses: Sequence[
         sim3 = sim3 if sim3 is not None else align_training_poses(poses, gt_train)
         eval_views = _downscaled_eval_views(ground_truth.eval_views, cfg.downscale)
         metrics["novel_view"], held_out = evaluate_novel_views(branch, eval_views, sim3, cfg.evaluation)
+        held_out = [replace(h, depth=depths.validate(h.depth, h.T_probe_camera, h.camera.K)) for h in held_out]
+        metrics["depth_valid_fraction"]["held_out"] = [valid_fraction(h.depth) for h in held_out]
         metrics["novel_view"]["model_free_baselines"] = model_free_baselines(frames, gt_train, eval_views)
     return keyframes, held_out

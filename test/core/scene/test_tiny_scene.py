@@ -8,6 +8,7 @@ import pytest
 from poseprobe_ros.core.novel_view_eval import NovelViewEvalConfig, evaluate_novel_views, identity_sim3
 from poseprobe_ros.core.scene.branch import SceneBranchConfig, SceneLossConfig
 from poseprobe_ros.core.scene.metrics import psnr
+from poseprobe_ros.core.scene.depth_support import KeyframeDepths
 from poseprobe_ros.core.scene.renders import RenderRequest, write_renders
 from poseprobe_ros.core.scene.sampling import SamplingConfig
 from poseprobe_ros.core.scene.train import downscale_frame, train_scene
@@ -50,12 +51,18 @@ def test_tiny_scene_reaches_training_psnr(synth_views, tmp_path):
     metrics, held = evaluate_novel_views(branch, [replace(ev, rgb=small.rgb, camera=small.camera)], identity_sim3(),
                                          NovelViewEvalConfig(test_time_steps=5, test_time_rays=64))
     assert np.isfinite(metrics["without_refinement"]["psnr"]) and 0 < metrics["with_refinement"]["ssim"] <= 1
-    paths = write_renders(tmp_path, branch, [RenderRequest("kf0", poses[0], frames[0].camera, frames[0].rgb)], held)
+    paths = write_renders(tmp_path, KeyframeDepths(branch), [RenderRequest("kf0", poses[0], frames[0].camera,
+                                                                          frames[0].rgb)], held)
     names = {p.name for p in paths}
     assert {"kf0_rgb.png", "kf0_depth.png", "kf0_depth.npy", "kf0_sheet.png"} <= names
     assert any(n.endswith("_sheet.png") and n.startswith("eval_") for n in names)
     depth = np.load(tmp_path / "renders" / "kf0_depth.npy")
     assert depth.dtype == np.float32 and depth.shape == (frames[0].camera.height, frames[0].camera.width)
+    # written with the depth check: NaN where no second keyframe backs the depth, the field's depth elsewhere
+    # (this 200-step 60x45 field has little geometry yet: the benchmark measures the share on real fields)
+    raw = branch.render(poses[0], frames[0].camera)[1]
+    valid = np.isfinite(depth)
+    assert 0.0 < valid.mean() < 1.0 and np.allclose(depth[valid], raw[valid])
 
 
 def test_budget_holds_when_steps_get_dearer_as_the_pyramid_opens(synth_views, fake_clock, monkeypatch):
