@@ -75,7 +75,7 @@ class PairingConfig:
     camera_info_timeout_s: float = field(default=10.0, metadata={"param": True, "above": 0.0})
     """A complete image + mask pair with no camera_info at all yet is held this long (not `pair_timeout_s`)
     before it is dropped. Why: a latched camera_info reaches a transient-local subscription only after DDS
-    discovery, which took over 2 s on a loaded 2-core box (CI), and the first keyframes were lost."""
+    discovery, which can take seconds on a loaded machine; a shorter wait loses the first keyframes."""
     camera_info_cache: int = 64
     """camera_infos remembered by stamp."""
 

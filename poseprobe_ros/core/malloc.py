@@ -2,8 +2,8 @@
 
 A training step allocates and frees gradient buffers of ~100 MB (a 12 x 128^3 feature grid). glibc serves
 every block above 32 MB with a fresh mmap and unmaps it on free, so each step page-faults and zeroes those
-pages again. Serving them from the heap and not trimming it makes the next step reuse them (MEASURED.md:
-jemalloc did the same, 525 -> 429 ms; this: 237 -> 193 ms per scene step, benchmarks/scene_step_cost.py). The price is a
+pages again. Serving them from the heap and not trimming it makes the next step reuse them (BENCHMARKS.md,
+"Step cost": "glibc allocator defaults" against "defaults"). The price is a
 resident size that stays at its peak, which a scene-setup process that trains again soon wants anyway.
 """
 from __future__ import annotations

@@ -31,7 +31,7 @@ class SceneFieldConfig:
     c2f_end: float = 0.7
     """Training fraction where every band is fully open (paper, scene NeRF: 0.7)."""
     depth: int = 4
-    """Hidden layers of the density trunk (BARF: 8; 4 measured faster at equal quality, see scene/README.md)."""
+    """Hidden layers of the density trunk (BARF: 8; 4 trains faster at equal quality on the CPU budget)."""
     width: int = 128
     """Units per hidden layer of the trunk (BARF: 256)."""
     color_width: int = 64
@@ -100,8 +100,8 @@ class SceneGridFieldConfig:
     the geometry as smooth as before while the colour gets finer."""
     coarse_levels: int = 1
     """Coarser grid pairs (resolution / 2, / 4, ...) whose values add to the finest level's: a
-    pyramid, so that low frequencies are learned by voxels that many rays share (measured, DTU 3 views,
-    300 steps: 64^3 + 128^3 14.24 dB held-out, 128^3 alone 13.25, 64^3 alone 13.94; scene/README.md)."""
+    pyramid, so that low frequencies are learned by voxels that many rays share, and the held-out views
+    generalise better than from any single grid (BENCHMARKS.md, Ablation: "w/o grid pyramid")."""
     c2f_levels: bool = True
     """Fade the finer pyramid levels in over the c2f window (the grid analogue of BARF's c2f: the
     coarsest level is always on, the finest opens last)."""
@@ -217,7 +217,7 @@ class SceneGridField(nn.Module):
         `max_points`: regularise the voxels of at most this many randomly chosen points.
 
         Only the finest level, and only the voxels this step's rays touch (the ones the photometric loss moves):
-        a full-grid TV costs as much as the whole step on a CPU (measured, scene/README.md).
+        a full-grid TV would cost as much as the whole step on a CPU.
         Returns (mean density TV, mean feature TV per channel), each a differentiable scalar. Training adds the
         same gradient without autograd (`add_total_variation_grad`); this form is its reference.
         """
@@ -235,8 +235,7 @@ class SceneGridField(nn.Module):
 
         Why not autograd: the gather's backward writes a zero-filled gradient the size of the whole grid and
         autograd then adds it to grid_sample's, two passes over 100 MB for a few thousand voxels (DVGO adds its
-        TV gradient the same way). Measured with the allocator change: 383 -> 282 ms per step
-        (BENCHMARKS.md, Step cost).
+        TV gradient the same way); the step it saves is in BENCHMARKS.md, "Step cost".
         """
         tvs = []
         for grid, weight in ((self.density_grid, density_weight), (self.feature_grid, feature_weight)):
@@ -257,8 +256,7 @@ class SceneGridField(nn.Module):
                   generator: torch.Generator | None = None) -> torch.Tensor:
         """At most `max_points` of the contracted `points` [N,3], drawn at random, whose voxels the TV takes."""
         if max_points is not None and len(points) > max_points:
-            # A random subset: the TV gradient is a smoothness prior, it needs coverage, not every sample
-            # (measured: 13.25 dB held-out at 300 steps against 13.29 with every sample, scene/README.md).
+            # A random subset: the TV gradient is a smoothness prior, it needs coverage, not every sample.
             pick = torch.randint(0, len(points), (max_points,), generator=generator).to(points.device)
             points = points[pick]
         return points

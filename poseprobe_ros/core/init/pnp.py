@@ -35,14 +35,13 @@ class PnPConfig:
     min_support: int = 30
     """A pose needs at least this many matches (with all posed views) that agree with it epipolarly
     (< 1.5 px) and triangulate in front of both cameras; weaker views wait for more posed neighbours.
-    Measured: a view of synth_can_6view registered 178 deg wrong from 13 PnP inliers; right poses of
-    the bundled bags have 88-1300."""
+    Why: a handful of PnP inliers can register a view far off (BENCHMARKS.md, Poses: "What changed and why")."""
     max_tangency_deg: float = 3.0
     """Silhouette check (init/silhouette.py): a candidate pose off the posed views' silhouettes by more
     than this gives way to the other candidate, and a view still off by more after its bundle
-    adjustment is taken back. Measured: adjusted right poses of the bundled bags agree within 0.7 deg;
-    poses from self-consistent wrong matches were 7-18 deg off; PnP poses before the adjustment can
-    be 8-14 deg off and right (dtu_scan37_6view), hence the check after it."""
+    adjustment is taken back. Why both: adjusted right poses fit the silhouettes and poses from
+    self-consistent wrong matches do not (BENCHMARKS.md, Poses: "What changed and why"), but a right PnP
+    pose can be off until it is adjusted."""
 
 
 @dataclass

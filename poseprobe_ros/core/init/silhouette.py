@@ -3,11 +3,10 @@
 Why: the planes through the baseline of two cameras that touch the probe are the same planes
 seen from either camera, whatever the probe's shape. So the range of epipolar planes that meet
 silhouette a must equal the range that meets silhouette b; the two extreme planes are tangent to
-the object at its frontier points. A wrong relative pose moves these extremes apart. Measured on
-the bundled synthetic bags under ground-truth poses the extremes agree within 0.1 deg, while a
-wrong pose from self-consistent but wrong matches (synth_toy_3view) is off by 8-13 deg. Masks
-complement the matches exactly where those are weakest: a small object's matches leave the
-rotation about an axis orthogonal to the baseline poorly determined.
+the object at its frontier points. A wrong relative pose moves these extremes apart; under the
+true poses they agree (BENCHMARKS.md, Poses: "What changed and why"). Masks complement the
+matches exactly where those are weakest: a small object's matches leave the rotation about an
+axis orthogonal to the baseline poorly determined.
 
 Convention: an epipolar plane is identified by the direction of its normal n = b x d (b the
 unit baseline from camera a to camera b, d a ray direction, probe frame); n is the same vector

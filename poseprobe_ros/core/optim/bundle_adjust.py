@@ -5,12 +5,10 @@ While the probe is still the initial cuboid, the lifted point sits at the cuboid
 object's, and every pose absorbs that shape error. Here each match's point is the triangulation of
 its two rays under the current poses, and D(x, y) is that point's two-way reprojection error: the
 same objective with a surface free enough to be right. The unknowns are only the poses (6 per
-view), so a dense Gauss-Newton (scipy least_squares, Huber rho) converges in well under a second.
-An earlier version kept one free depth per match end (thousands of unknowns, sparse solver): from
-the PnP start it barely moved (synth_box_3view: 4.8 deg relative-rotation error kept; this form
-reaches the data's optimum, 1.5 deg, the same from the start or from the ground truth). A shared
-superquadric surface term was tried as well and made poses worse on every bag (its rounded edges
-bias the points; benchmarks in BENCHMARKS.md).
+view), so a dense Gauss-Newton (scipy least_squares, Huber rho) converges in well under a second,
+and from the PnP start it reaches the data's optimum, where a free depth per match end barely moves
+(BENCHMARKS.md, Poses: "What changed and why"). There is no superquadric surface term: its rounded
+edges bias the points and made the poses worse.
 
 Convention:
     * Poses are T_probe_camera (OpenCV optical axes), refined as T = T_init @ se3_exp(xi),
@@ -41,12 +39,12 @@ class BundleAdjustConfig:
     ray_weight: float = 1.0
     """Weight of the ray-to-probe hinge (eq:inter), in pixels per pixel-equivalent of miss distance: rays
     through the probe's matches must pass within L of the probe centre. It ties chained views (whose
-    matches share few points) to the probe; without it a ring of 6 views bent by 18 deg
-    (synth_box_6view, 1.1 deg with it)."""
+    matches share few points) to the probe, without which a ring of views bends (BENCHMARKS.md, Poses:
+    "What changed and why")."""
     ray_radius_scale: float = 1.5
-    """L of eq:inter = this x the probe radius passed in (the initial cuboid's half diagonal). At 1.0 the
-    hinge was active on right poses (the mask is dilated, the cuboid approximate) and pulled them off
-    (synth_can_3view 6.9 deg vs 1.9 deg at 1.5)."""
+    """L of eq:inter = this x the probe radius passed in (the initial cuboid's half diagonal). Above 1 because
+    the mask is dilated and the cuboid approximate: at 1.0 the hinge pulls right poses off (BENCHMARKS.md,
+    Poses: "What changed and why")."""
     scale_weight: float = 100.0
     """Weight of the scale-gauge prior (log ratio of the first two cameras' distance to its initial value)."""
     outlier_px: float = 4.0
@@ -71,8 +69,8 @@ class BundleAdjustConfig:
     silhouette_weight: float = 1.0
     """Weight of the silhouettes' epipolar tangency (init/silhouette.py) for every pair of views, matched
     or not: 2 residuals a pair, f x angle difference (pixels), i.e. a mask edge counts like a match
-    end of pixel accuracy. Higher weights trust the masks more than they deserve on real data
-    (dtu_scan37_3view: 0.9 deg at 1, 1.6 deg at 10, from the same start)."""
+    end of pixel accuracy. Higher weights trust the masks more than they deserve on real data (DTU scan37's
+    poses got worse)."""
 
 
 @dataclass

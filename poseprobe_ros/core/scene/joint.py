@@ -88,9 +88,9 @@ def joint_object_from_pipeline(pipeline, frames: Sequence[Frame], poses: Sequenc
     matches between them.
 
     Without the object branch's L-BFGS pose solve: the poses come from the pipeline's shape-free bundle
-    adjustment, and the solve fits them to the matches lifted onto the (still cuboid) template instead --
-    on DTU scan37, whose probe is bricks with tools on top, it took them from 1.8 to 7.1 deg. For the same
-    reason the branch is built here and not run inside the pipeline's refinement (0.92 -> 1.80 deg there).
+    adjustment, and the solve fits them to the matches lifted onto the (still cuboid) template instead,
+    which is wrong for a probe that is not a cuboid. For the same reason the branch is built here and not run
+    inside the pipeline's refinement (BENCHMARKS.md, "Joint training with the learned object branch").
 
     Args:
         pipeline: a `core.pipeline.PoseProbePipeline` that registered the frames.

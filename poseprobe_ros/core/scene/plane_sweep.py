@@ -1,7 +1,7 @@
 """Dense depth priors for the scene branch by plane-sweep stereo over the posed keyframes (not in the paper).
 
 Why: three wide-baseline views leave the scene field free to paint each view's colours anywhere along
-its rays (measured: held-out views 13 deg from a keyframe come out at 11-12 dB PSNR on DTU). The poses
+its rays, and the held-out views show it (BENCHMARKS.md, Ablation: without this prior). The poses
 are known by now, so classic multi-view stereo gives a depth for every textured pixel; the scene
 branch's depth prior (losses/ray_depth.py) then asks the field's ray weights to sit there.
 
@@ -40,10 +40,9 @@ class PlaneSweepConfig:
     """Depth hypotheses between z_min and z_max, uniform in inverse depth (at least; see max_step_px)."""
     max_step_px: float = 1.0
     """More hypotheses than n_depths (up to max_depths) are swept until one inverse-depth step moves a pixel at
-    most this far in the widest-baseline view pair (0 = n_depths exactly). Why: 96 steps over the synthetic
-    box's range moved a pixel 5-10 px, over DTU scan37's 2.8 px, wider than the NCC peak of a 7x7 window
-    (measured at half resolution, 300 steps, held-out PSNR / SSIM: DTU 14.24 / 0.498 with 96, 14.74 / 0.540
-    with 256, 14.76 / 0.544 with this rule (268); the box 17.19 -> 17.45 -> 17.47 (512, the cap))."""
+    most this far in the widest-baseline view pair (0 = n_depths exactly). Why: a fixed count's steps can move a
+    pixel further than the NCC peak of a window is wide, and finer steps scored better on both bags
+    (BENCHMARKS.md, "Plane-sweep depth steps and the scene matches")."""
     max_depths: int = 512
     """Cap on the hypotheses (the sweep's time and memory grow with them)."""
     window: int = 7
@@ -52,9 +51,8 @@ class PlaneSweepConfig:
     """A pixel's best hypothesis must correlate at least this well..."""
     min_margin: float = 0.05
     """...and beat the best hypothesis outside +-2 depth steps by this NCC margin (no repeated texture). With
-    steps of <= max_step_px this asks for a sharp peak: fewer pixels pass (DTU scan37 6-9 % against 9-12 % with
-    96 steps) and they are worth more (see max_step_px); a zone of 6 px instead of 2 steps passed as many as
-    before and lost the gain (14.26 dB)."""
+    steps of <= max_step_px this asks for a sharp peak: fewer pixels pass and they are worth more; a zone in
+    pixels instead of steps lost the gain (BENCHMARKS.md, "Plane-sweep depth steps and the scene matches")."""
     consistency_px: float = 1.5
     """Forward-backward reprojection tolerance (pixels) against another view's depth map."""
     consistency_rel_depth: float = 0.02
@@ -63,15 +61,12 @@ class PlaneSweepConfig:
     """Windows flatter than this grey-level standard deviation (0-1 scale) get no depth."""
     dominant_planes: int = 2
     """Extra sweep families along up to this many dominant planes (`dominant_planes`) of the 3-D points the
-    fronto-parallel pass confirms (0 = fronto-parallel only). Measured (half resolution, 300 steps, ground-truth
-    poses, held-out PSNR / SSIM, 0 -> 2): synthetic box 17.48 / 0.429 -> 17.75 / 0.440, depths on 1-3 % -> 7-10 %
-    of the pixels (a vertical face and the table found); DTU scan37 14.76 / 0.544 -> 14.86 / 0.548 (one plane
-    found), 6-9 % -> 9-13 %. One plane (before `with_plane_steps`): box 17.78 / 0.435. Two: a cell's table and
-    one upright surface; a plane that is not there costs nothing."""
+    fronto-parallel pass confirms (0 = fronto-parallel only). Two: a cell's table and one upright surface; a
+    plane that is not there costs nothing (BENCHMARKS.md, "Sweeping along the dominant planes")."""
     max_side: int = 256
     """The sweep runs on images shrunk by an integer factor until their longer side is at most this,
-    and the depths are spread back to full size (measured on DTU scan37: 9-13 % of the pixels get a
-    confirmed depth at 200x150 against 4-6 % at 400x300 with the same window, and 4x faster)."""
+    and the depths are spread back to full size. Why: with the same window a smaller image confirms a depth
+    on more of its pixels, and the sweep runs faster."""
 
 
 @dataclass

@@ -30,8 +30,9 @@ class SamplingConfig:
 
     camera_radius: float = 1.0
     """Mean distance of the training cameras from the probe centre in normalised units (`scene_scale`). near,
-    t_mid and far are in these units: with R, t_mid = R + 1 reaches the far side of the unit ball (R = 2.5
-    fitted the keyframes 3 dB better and the held-out views 2 dB worse on DTU; scene/README.md)."""
+    t_mid and far are in these units: with R, t_mid = R + 1 reaches the far side of the unit ball. Not larger: a
+    larger R fits the keyframes better and the held-out views worse (BENCHMARKS.md, "Scene design runs without
+    a results file")."""
     n_samples: int = 48
     """Samples per ray (BARF: 128 coarse; fewer here for the CPU budget, see scene/README.md)."""
     inner_fraction: float = 0.75
@@ -48,7 +49,7 @@ class SamplingConfig:
     color_weight_threshold: float = 1e-4
     """Query the colour only at samples whose compositing weight exceeds this (DVGO's fast_color_thres, the
     same value); the rest composite as black. 0: every sample. Fields with a `color` method (the grid) only.
-    Measured at 1400 steps: 22-25 % off the step, held-out PSNR within 0.03 dB (scene/README.md)."""
+    It makes a long training's step cheaper at no held-out cost (BENCHMARKS.md, "Step cost")."""
 
 
 def scene_scale(T_probe_camera_list: list[np.ndarray], camera_radius: float = 1.0) -> float:

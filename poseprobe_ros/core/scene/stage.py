@@ -44,17 +44,15 @@ class SceneStageConfig:
     """Scene matches must agree with the keyframes' poses within this Sampson distance (pixels at the stage's
     resolution; 0 = no check), as the pose pipeline asks of its own scene matches
     (`bundle_adjust.scene_epipolar_px`), before the plane sweep's range and the branch take them. Why: the
-    branch's fundamental-matrix RANSAC, fitted to few wide-baseline matches, keeps wrong ones too (synthetic box
-    with ground-truth poses: 14 % of one pair's RANSAC inliers > 8 px off their epipolar lines, and a pair of 4
-    matches, too few to fit, all wrong)."""
+    branch's fundamental-matrix RANSAC, fitted to few wide-baseline matches, keeps wrong ones too."""
     refine_poses: bool = False
     """Refine the keyframe poses jointly with the scene (paper: poses optimised in the first 30 % of training,
     `branch.pose_fraction`); the first keyframe stays fixed (it holds the probe frame's gauge). Off by
-    default: on DTU scan37 it left the pipeline's rotations as they were and, with the grid pyramid, doubled
-    the translation error (0.23 -> 0.51 x100; BENCHMARKS.md), so the scene must not move the poses unasked."""
+    default: it improves the renders but makes the poses worse against the ground truth, the translation above
+    all (BENCHMARKS.md, "Scene branch"), so the scene must not move the poses unasked."""
     pose_lr: float = 1e-4
-    """Adam learning rate of the pose deltas, decayed x0.1. The paper's 1e-3 made the DTU scan37 poses
-    worse here (0.92 -> 2.34 deg, 1022 steps; benchmarks/results_scene_replay.json notes)."""
+    """Adam learning rate of the pose deltas, decayed x0.1; the paper's 1e-3 made the poses worse here
+    (BENCHMARKS.md, "Scene branch")."""
     depth_priors: bool = True
     """Plane-sweep depth priors of the keyframes (scene/plane_sweep.py) for the branch's dense depth term."""
     plane_sweep: PlaneSweepConfig = field(default_factory=PlaneSweepConfig)
@@ -218,8 +216,8 @@ def fit_scene(frames: Sequence[Frame], poses: Sequence[np.ndarray], config: Scen
     `probe_depths` (opt-in): per keyframe, the probe's camera-z map of the undistorted view (0 = no probe) at
     the stage's resolution (`render_probe_depths`). They fill the dense depth prior on the
     probe's mask wherever the plane sweep found no depth: the probe's estimated shape constrains the scene
-    there too -- as far as that shape is right (BENCHMARKS.md: a cuboid on DTU's bricks-and-tools probe cost
-    1.3 dB).
+    there too -- as far as that shape is right (BENCHMARKS.md, "The probe's shape as a depth prior": a cuboid
+    on DTU's bricks-and-tools probe lowered the held-out PSNR).
 
     Returns the trained SceneBranch (render it at any pose and camera) and the training metrics
     {"budget_s", "train_wall_s", "train_steps", "ms_per_step", "resolution", "matches", "final_losses",
