@@ -560,6 +560,31 @@ def sweep_range_planes() -> str:
          "pixels with a depth"], rows))
 
 
+@renderer
+def scene_depth_validity() -> str:
+    def pct(v) -> str:
+        return "–" if v is None else f"{100 * v:.0f} %"
+
+    def cells(views: list[dict]) -> list[str]:
+        med = lambda key, sub: statistics.median([v[key][sub] for v in views if v[key][sub] is not None])  # noqa: E731
+        return [pct(statistics.median([v["valid_fraction"] for v in views])),
+                pct(med("all_pixels", "median_rel")), pct(med("valid_pixels", "median_rel")),
+                pct(med("all_pixels", "within_10pct")), pct(med("valid_pixels", "within_10pct"))]
+
+    data = load("results_scene_depth_validity.json")
+    rows = []
+    for run in data["captures"]:
+        for role, label in (("train", "keyframes"), ("eval", "held-out")):
+            views = [v for v in run["views"] if v["role"] == role]
+            rows.append([run["seed"], run["probe_kind"], f"{label} ({len(views)})", *cells(views)])
+    for role, label in (("train", "keyframes"), ("eval", "held-out")):
+        views = [v for run in data["captures"] for v in run["views"] if v["role"] == role]
+        rows.append(["all", "", f"**{label} ({len(views)})**", *cells(views)])
+    return block(("results_scene_depth_validity.json",), table(
+        ["seed", "probe", "views", "valid pixels", "median error, all pixels", "median error, valid pixels",
+         "within 10 %, all", "within 10 %, valid"], rows))
+
+
 # -- command line ----------------------------------------------------------------------------------------------------
 
 def main(argv: list[str] | None = None) -> int:

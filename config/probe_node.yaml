@@ -30,6 +30,7 @@ probe_node:
     min_sharpness: 5.0  # Absolute floor on the variance of the Laplacian (grey levels^2) inside the probe's box.
     relative_sharpness: 0.5  # A frame sharper than this fraction of the recent frames' median is not blurred.
     min_baseline_deg: 15.0  # Median triangulation angle (rotation removed) to the last keyframe for a new keyframe.
+    still_gap_s: 0.5  # A frame stamped at least this long after the previous one is a still shot (an arm or a hand stopped to take it): it is kept without the baseline rule, since no closer frame follows; <= 0 turns this off.
     min_matches: 30  # Fewer verified matches than this to the last keyframe = overlap lost: accepted as a keyframe.
     flange_frame: "tool0"  # The arm's flange frame: header.frame_id of ~/hand_eye (T_flange_camera).
     arm_gap_periods: 3.0  # A gap between neighbouring messages longer than this many median periods is not interpolated.

@@ -5,7 +5,9 @@ when (1) the probe mask covers at least `min_mask_fraction` of the image, (2) th
 image is not blurred (variance of the Laplacian inside the probe's box, against an
 absolute floor and against the recent frames' median), and (3) its baseline to the
 last keyframe is large enough: the median triangulation angle of ORB matches after
-removing the relative rotation of the essential matrix (pure rotation gives ~0).
+removing the relative rotation of the essential matrix (pure rotation gives ~0), unless the
+frame is a still shot, stamped `still_gap_s` after the previous frame (no closer frame follows
+it to wait for: an arm that stops for each shot).
 
 Convention: images are uint8 RGB [H,W,3], masks bool [H,W], K pixels (OpenCV);
 everything is measured at a working width of `work_width` pixels.
@@ -37,6 +39,9 @@ class KeyframeSelectionConfig:
     """Recent frames whose median sharpness is the reference."""
     min_baseline_deg: float = field(default=15.0, metadata={"param": True, "range": (0.0, 180.0)})
     """Median triangulation angle (rotation removed) to the last keyframe for a new keyframe."""
+    still_gap_s: float = field(default=0.5, metadata={"param": True, "range": (0.0, None)})
+    """A frame stamped at least this long after the previous one is a still shot (an arm or a hand stopped to take
+    it): it is kept without the baseline rule, since no closer frame follows; <= 0 turns this off."""
     min_matches: int = field(default=30, metadata={"param": True, "range": (0, None)})
     """Fewer verified matches than this to the last keyframe = overlap lost: accepted as a keyframe."""
     n_features: int = 1500
@@ -53,6 +58,11 @@ class Decision:
     reason: str
     metrics: dict = field(default_factory=dict)
     _features: tuple | None = None
+
+
+def is_still_shot(gap_s: float | None, config: KeyframeSelectionConfig) -> bool:
+    """A frame `gap_s` seconds after the previous one is a still shot (`still_gap_s`); the first frame is not."""
+    return config.still_gap_s > 0 and gap_s is not None and gap_s >= config.still_gap_s
 
 
 def mask_fraction(mask: np.ndarray) -> float:
@@ -131,8 +141,12 @@ class KeyframeSelector:
         self._recent.clear()
         self._last = None
 
-    def consider(self, rgb: np.ndarray, mask: np.ndarray, camera: CameraIntrinsics, force: bool = False) -> Decision:
-        """Measure a frame and decide; call `commit` with the decision once the keyframe is really added."""
+    def consider(self, rgb: np.ndarray, mask: np.ndarray, camera: CameraIntrinsics, force: bool = False,
+                 gap_s: float | None = None) -> Decision:
+        """Measure a frame and decide; call `commit` with the decision once the keyframe is really added.
+
+        `gap_s`: seconds since the previous frame's stamp (None for the first); see `still_gap_s`.
+        """
         cfg = self.config
         frac = mask_fraction(mask)
         grey, small_mask, K = _working(rgb, mask, camera, cfg.work_width)
@@ -157,6 +171,9 @@ class KeyframeSelector:
         if n < cfg.min_matches:
             return Decision(True, f"overlap lost ({n} matches < {cfg.min_matches}): new keyframe", metrics, features)
         if angle < cfg.min_baseline_deg:
+            if is_still_shot(gap_s, cfg):
+                return Decision(True, f"still shot ({gap_s:.1f} s after the previous frame; baseline {angle:.1f} deg)",
+                                metrics, features)
             return Decision(False, f"baseline {angle:.1f} deg < {cfg.min_baseline_deg:g} deg", metrics)
         return Decision(True, f"baseline {angle:.1f} deg over {n} matches", metrics, features)
 

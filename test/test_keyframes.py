@@ -74,3 +74,19 @@ def test_selector_rejects_invisible_blurred_and_no_baseline_then_accepts_forced(
     blurred = sel.consider(cv2.GaussianBlur(img, (15, 15), 6), mask, CAM)
     assert not blurred.accept and "blurred" in blurred.reason
     assert sel.consider(img, mask, CAM, force=True).accept
+
+
+def test_a_still_shot_is_kept_without_the_baseline_rule_and_a_stream_frame_is_not():
+    """A frame stamped long after the previous one (an arm stopped to take it) has no closer frame to wait for."""
+    sel = KeyframeSelector(KeyframeSelectionConfig(still_gap_s=0.5))
+    img, mask = _textured()
+    sel.commit(sel.consider(img, mask, CAM))
+    assert not sel.consider(img, mask, CAM, gap_s=0.1).accept  # 10 Hz stream: wait for baseline
+    still = sel.consider(img, mask, CAM, gap_s=1.2)
+    assert still.accept and still.reason.startswith("still shot (1.2 s") and still.metrics["baseline_deg"] == 0.0
+    blurred = sel.consider(cv2.GaussianBlur(img, (15, 15), 6), mask, CAM, gap_s=1.2)
+    assert not blurred.accept and "blurred" in blurred.reason  # the other checks still apply
+    assert not sel.consider(img, np.zeros_like(mask), CAM, gap_s=1.2).accept
+    off = KeyframeSelector(KeyframeSelectionConfig(still_gap_s=0.0))
+    off.commit(off.consider(img, mask, CAM))
+    assert not off.consider(img, mask, CAM, gap_s=5.0).accept

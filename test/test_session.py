@@ -12,6 +12,7 @@ from msg_conventions.camera_info import camera_info_from_intrinsics
 from msg_conventions.image import image_from_array
 from poseprobe_ros.core.errors import PoseProbeError, RegistrationError
 from poseprobe_ros.core.types import CameraIntrinsics, Stamp
+from poseprobe_ros.keyframes import KeyframeSelectionConfig
 from poseprobe_ros.session import ProbeSession, SessionConfig, SessionState, pose_moved, scaled_camera
 
 W, H = 64, 48
@@ -117,8 +118,8 @@ class Recorder:
             self.statuses.append(s)
 
 
-def make_msgs(sec: int, mask_box=(10, 40, 10, 30), encoding="rgb8", seed=0):
-    stamp = Stamp(sec, 123456789)
+def make_msgs(sec: int, mask_box=(10, 40, 10, 30), encoding="rgb8", seed=0, stamp: Stamp | None = None):
+    stamp = stamp or Stamp(sec, 123456789)
     rng = np.random.default_rng(seed + sec)
     rgb = rng.integers(0, 255, (H, W, 3), dtype=np.uint8)
     mask = np.zeros((H, W), bool)
@@ -283,12 +284,28 @@ def test_registration_failure_is_not_a_keyframe():
         s.stop(5)
 
 
+@pytest.mark.parametrize("period_ns, keyframes", [(1_000_000_000, 3), (100_000_000, 1)])
+def test_stream_mode_keeps_still_shots_and_waits_for_baseline_in_a_stream(period_ns, keyframes):
+    """The same view three times: taken 1 s apart (an arm stopping for each shot) all three are keyframes; at
+    10 Hz (a video stream) the selection waits for baseline and keeps the first alone."""
+    s, _, _ = session(keyframe_mode="stream", selection=KeyframeSelectionConfig(min_matches=0))
+    try:
+        for k in range(3):
+            ns = 5_000_000_000 + k * period_ns
+            feed(s, make_msgs(0, stamp=Stamp(ns // 1_000_000_000, ns % 1_000_000_000)))
+        assert s.wait_until_settled(20)
+        assert s.status().keyframes == keyframes
+    finally:
+        s.stop(5)
+
+
 def test_stream_queue_is_bounded_and_drops_oldest():
+    """A 10 Hz stream into a one-frame queue while the pipeline is busy: the oldest frames go."""
     pipe = ScriptedPipeline(slow_add_s=0.3)
     s, rec, _ = session(pipe, keyframe_mode="stream", queue_size=1)
     try:
         for i in range(8):
-            feed(s, make_msgs(i))
+            feed(s, make_msgs(i, stamp=Stamp(5, i * 100_000_000)))  # a 10 Hz stream
         assert s.status().counters["dropped_queue_full"] >= 5
     finally:
         s.stop(5)
@@ -416,10 +433,13 @@ def test_train_scene_serves_scene_model_renders(tmp_path):
         render = rec.renders[-1]
         assert render.reason == "request"
         # the scripted pipeline renders black; the scene model renders its learned colours
-        assert render.rgb.mean() > 5 and np.isfinite(render.depth).all()
+        assert render.rgb.mean() > 5
+        # its depth is the scene model's where two keyframes back it and NaN elsewhere (never 0 or negative)
+        assert render.depth.dtype == np.float32 and not (render.depth[np.isfinite(render.depth)] <= 0).any()
         out = s.request_save(tmp_path / "results").result(timeout=120)
         metrics = json.loads((out / "metrics.json").read_text())
         assert metrics["scene"]["keyframes"] == 3 and metrics["scene"]["train_steps"] > 0
+        assert len(metrics["scene"]["depth_valid_fraction"]["keyframes"]) == 3
         assert any(p.name.endswith("_depth.npy") for p in (out / "renders").iterdir())
     finally:
         s.stop(5)
@@ -566,3 +586,17 @@ def test_a_held_back_pose_still_lets_an_earlier_view_register_against_it():
         assert {p.stamp for p in rec.poses} == set(stamps)
     finally:
         assert s.stop(5)
+
+
+def test_still_shots_wait_for_a_busy_pipeline_instead_of_being_dropped():
+    """Stream mode, a one-frame queue and a slow pipeline: shots 1 s apart are all kept (a stream frame would go)."""
+    s, rec, _ = session(ScriptedPipeline(slow_add_s=0.3), keyframe_mode="stream", queue_size=1,
+                        selection=KeyframeSelectionConfig(min_matches=0))
+    try:
+        for i in range(4):
+            feed(s, make_msgs(i))
+        assert s.wait_until_settled(20)
+        st = s.status()
+        assert st.keyframes == 4 and st.counters.get("dropped_queue_full", 0) == 0
+    finally:
+        s.stop(5)

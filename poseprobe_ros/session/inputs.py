@@ -1,8 +1,9 @@
 """Input side of the session: stamp pairing (pairing.py), conversion and checks, the bounded frame queue.
 
-Drop policy: paired frames wait in a queue of `queue_size` (stream mode; the oldest unforced frame is
-dropped when full) or of the remaining keyframe budget (views mode; frames past `max_keyframes` are
-dropped). With `block_when_full` the producer waits instead. Every drop is counted on the status.
+Drop policy: paired frames wait in a queue of `queue_size` (stream mode; the oldest frame that is neither
+forced nor a still shot is dropped when full) or of the remaining keyframe budget (views mode, and still shots
+in stream mode: frames past `max_keyframes` are dropped). With `block_when_full` the producer waits instead.
+Every drop is counted on the status.
 """
 from __future__ import annotations
 
@@ -13,8 +14,10 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from msg_conventions.image import image_to_rgb8, mask_from_image
+from msg_conventions.stamp import stamp_to_ns
 from poseprobe_ros.core.errors import MessageConversionError
 from poseprobe_ros.core.types import Frame
+from poseprobe_ros.keyframes import is_still_shot
 from poseprobe_ros.pairing import InputProblem, PairedInput, PairingResult, ProblemKind, StampPairer
 from poseprobe_ros.session.config import SessionConfig
 from poseprobe_ros.session.status import Arrivals, StatusBoard
@@ -43,6 +46,10 @@ class Queued:
     frame: Frame
     arrival_mono_ns: int
     forced: bool
+    gap_s: float | None = None
+    """Seconds from the previous paired frame's stamp to this one's (None for the first)."""
+    still: bool = False
+    """A still shot in stream mode (keyframes.is_still_shot): queued like a view, never dropped for a stream frame."""
 
 
 class InputGate:
@@ -67,6 +74,7 @@ class InputGate:
         self.queue: deque[Queued] = deque()
         self.force_next = False
         self.arrivals = Arrivals()
+        self._last_stamp_ns: int | None = None  # of the previous paired frame
 
     def offer(self, step: Callable[[StampPairer, int], PairingResult], now_ns: int | None = None) -> None:
         """Run one pairing step (add a message, poll, flush) and queue the frames it releases."""
@@ -108,8 +116,12 @@ class InputGate:
         with self._wake:
             self._board.count("frames_paired")
             forced, self.force_next = self.force_next, False
+            stamp_ns = stamp_to_ns(frame.stamp)
+            gap_s = None if self._last_stamp_ns is None else (stamp_ns - self._last_stamp_ns) * 1e-9
+            self._last_stamp_ns = stamp_ns
+            still = cfg.keyframe_mode == "stream" and is_still_shot(gap_s, cfg.selection)
             kept, busy = self._held()
-            if cfg.keyframe_mode == "views":
+            if cfg.keyframe_mode == "views" or still:
                 room = cfg.selection.max_keyframes - kept - len(self.queue) - busy
                 if room <= 0 and not cfg.block_when_full:
                     self._board.count("dropped_keyframes_full")
@@ -120,17 +132,26 @@ class InputGate:
                     self._board.count("dropped_keyframes_full")
                     return False
                 capacity = cfg.queue_size
+            item = Queued(frame, arrival_ns, forced, gap_s, still)
             if cfg.block_when_full:
                 while len(self.queue) >= capacity and not self._stop.is_set():
                     self._wake.wait(0.05)
-            else:
-                while len(self.queue) >= capacity:
-                    # Latest wins: drop the oldest unforced frame (a forced one survives).
-                    victim = next((q for q in self.queue if not q.forced), self.queue[0])
-                    self.queue.remove(victim)
-                    self._board.count("dropped_queue_full")
-            self.queue.append(Queued(frame, arrival_ns, forced))
+            elif not self._make_room(item, capacity):
+                return False
+            self.queue.append(item)
             self._wake.notify_all()
+        return True
+
+    def _make_room(self, item: Queued, capacity: int) -> bool:
+        """Latest wins: drop the oldest frame that is neither forced nor a still shot until `item` fits; False
+        (`item` dropped) when only such frames wait and `item` is a plain stream frame."""
+        while len(self.queue) >= capacity:
+            victim = next((q for q in self.queue if not (q.forced or q.still)), None)
+            if victim is None and not (item.forced or item.still):
+                self._board.count("dropped_queue_full")
+                return False
+            self.queue.remove(victim if victim is not None else self.queue[0])
+            self._board.count("dropped_queue_full")
         return True
 
     def clear(self) -> None:
@@ -139,6 +160,7 @@ class InputGate:
             self.queue.clear()
             self.pairer.clear()
             self.force_next = False
+            self._last_stamp_ns = None
 
     def configure(self, config: SessionConfig) -> None:
         self.pairer.config = config.pairing

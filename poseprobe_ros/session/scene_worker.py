@@ -115,12 +115,12 @@ class SceneWorker:
                                      "wait for its reply")
         kwargs = extras() if extras is not None else {}
         job = SceneJob(future, len(posed))
-        with self._lock:
-            self.job = job
         job.thread = threading.Thread(target=self._run, args=(job, posed), kwargs=kwargs,
                                       name="poseprobe-scene", daemon=True)
+        with self._lock:  # `join` reads the job under the lock: it never sees one whose thread has not started
+            self.job = job
+            job.thread.start()
         self._publish_status()
-        job.thread.start()
 
     def _run(self, job: SceneJob, posed: Posed, probe_depths: list | None = None, joint=None) -> None:
         try:
@@ -191,7 +191,8 @@ class SceneWorker:
 
     def join(self, timeout: float) -> bool:
         """Wait for a running training (it checks the stop flag every step); True when none is left."""
-        job = self.job
+        with self._lock:
+            job = self.job
         if job is None or job.thread is None:
             return True
         job.thread.join(timeout)

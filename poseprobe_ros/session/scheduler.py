@@ -101,7 +101,7 @@ class KeyframeScheduler:
         if self.is_full():
             return Verdict(False, counter="dropped_keyframes_full")
         if cfg.keyframe_mode == "stream":
-            decision = self.selector.consider(frame.rgb, frame.mask, frame.camera, force=item.forced)
+            decision = self.selector.consider(frame.rgb, frame.mask, frame.camera, force=item.forced, gap_s=item.gap_s)
             if decision.accept:
                 return Verdict(True, decision)
             problem = None
