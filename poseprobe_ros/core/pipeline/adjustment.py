@@ -1,0 +1,125 @@
+"""Bundle adjustment of the registered poses (eq:geo-cons), the probe points it leaves for lifting, and the
+take-back of a newly registered view that still disagrees with the others after it."""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..config import PipelineConfig
+from ..init.registration import lift_pixels
+from ..init.silhouette import worst_tangency_deg
+from ..optim.bundle_adjust import bundle_adjust
+from .matches import MatchCache
+from .shape import ProbeShape
+from .timing import StageTimer
+from .trust import ViewTrust
+from .views import ViewEstimate, ViewSet
+
+
+class PoseAdjuster:
+    """Adjusts every registered pose jointly and remembers the view set and probe points of the last adjustment."""
+
+    def __init__(self, config: PipelineConfig, views: ViewSet, matches: MatchCache, shape: ProbeShape,
+                 trust: ViewTrust, timer: StageTimer) -> None:
+        self.config = config
+        self._views = views
+        self._matches = matches
+        self._shape = shape
+        self._trust = trust
+        self._timer = timer
+        self._structure: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # view -> (uv, probe points)
+        self._adjusted_views: frozenset[int] = frozenset()  # registered views at the last full adjustment
+
+    def stale(self) -> bool:
+        """Whether the registered views changed since the last adjustment with the full-image matches."""
+        return frozenset(self._views.registered()) != self._adjusted_views
+
+    def adjust(self, with_scene: bool = True, silhouettes: bool = True) -> None:
+        """All registered poses by eq:geo-cons (optim/bundle_adjust.py).
+
+        Incremental steps (after each registration) use the probe matches and silhouettes only, so that first
+        poses come fast; refine() adds the full-image matches (with_scene), which need a whole-image matching
+        pass per pair.
+        """
+        reg = self._views.registered()
+        if len(reg) < 2:
+            return
+        poses, Ks = self._views.poses(reg), self._views.intrinsics(reg)
+        with_scene = with_scene and self.config.bundle_adjust.scene_matches
+        if with_scene or not self.config.bundle_adjust.scene_matches:
+            self._adjusted_views = frozenset(reg)
+        scene = self._matches.scene_pairs(reg) if with_scene else []
+        with self._timer.stage("bundle_adjust"):
+            outlines = {k: self._views[k].silhouette for k in reg} if silhouettes else None
+            res = bundle_adjust(poses, Ks, self._views.pair_matches(), self._shape.radius, self.config.bundle_adjust,
+                                scene_pairs=scene, silhouettes=outlines)
+            self._views.set_poses({k: res.poses[k] for k in reg})
+            self._structure = res.points
+
+    def adjust_with(self, index: int, estimate: ViewEstimate) -> None:
+        """Incremental bundle adjustment with a newly registered view. The view is taken back (and every pose
+        restored) when, adjusted, it still disagrees with the posed views: its matches were wrong as a set."""
+        view = self._views[index]
+        saved = {k: self._views[k].estimate.T_probe_camera.copy() for k in self._views.registered() if k != index}
+        state = (self._structure, self._adjusted_views)
+        view.estimate = estimate
+        self._shape.drop_refiner()
+        check = view.silhouette is not None and bool(saved)
+        with_scene = self.config.bundle_adjust.scene_in_incremental or view.by_scene
+        if check:
+            # first on the matches alone: started from the PnP pose, the joint adjustment can bend a
+            # wrong match set into agreement with the silhouettes; from the matches' own optimum it cannot
+            self.adjust(with_scene=with_scene, silhouettes=False)
+        self.adjust(with_scene=with_scene)
+        if not check:
+            return
+        why = self._disagreement(index, list(saved))
+        if why:
+            self._views.set_poses(saved)
+            self._structure, self._adjusted_views = state
+            view.matches, view.by_scene = {}, False
+            view.estimate = ViewEstimate(view.frame.stamp, False, None,
+                                         f"view {view.frame.stamp}: {why} ({estimate.reason})",
+                                         estimate.n_inliers, 0.0)
+
+    def _disagreement(self, index: int, others: list[int]) -> str:
+        """Why the adjusted view disagrees with the other registered views ('' when it does not): its silhouette's
+        epipolar tangency with theirs, then (three views or more) the visual hull of them all."""
+        # checked after the adjustment because PnP poses can be several degrees off and right. Measured (max
+        # tangency error after it): right views of the bundled bags 0.00-0.07 deg, views from wrong match sets
+        # (synth_toy_3view) 6.7 and 10 deg
+        view = self._views[index]
+        worst = worst_tangency_deg(view.estimate.T_probe_camera, view.silhouette, self._views.outlines(others))
+        max_deg = self.config.pnp.max_tangency_deg
+        if worst > max_deg:
+            return (f"pose inconsistent with the probe's silhouettes after adjustment (epipolar tangency off by "
+                    f"{worst:.1f} deg > {max_deg} deg): wrong matches?")
+        if len(others) >= 2:
+            # the visual hull of all the views: a check across views that pairs of silhouettes cannot make
+            covered = self._trust.hull_coverages([*others, index])
+            if min(covered) < self.config.trust.min_hull_coverage:
+                return (f"the visual hull of the registered views with this one covers only {min(covered):.3f} of "
+                        f"a mask (< {self.config.trust.min_hull_coverage:g}): pose inconsistent with the others")
+        return ""
+
+    def lift(self, index: int, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Surface points of pixels of a posed view: the bundle-adjusted probe points near each pixel
+        (median depth of those within structure_radius_px), else ray casting on the current SDF."""
+        v = self._views[index]
+        T = v.estimate.T_probe_camera
+        pts, hit = lift_pixels(self._shape.sdf_fn(), T, v.K, uv, self._shape.aabb(), self.config.lift)
+        known = self._structure.get(index)
+        if known is None or len(known[0]) == 0 or len(uv) == 0:
+            return pts, hit
+        suv, sX = known
+        z = ((sX - T[:3, 3]) @ T[:3, :3])[:, 2]  # depth of the known points in this camera
+        k = min(8, len(suv))
+        dist, idx = cKDTree(suv).query(uv, k=k, distance_upper_bound=self.config.lift.structure_radius_px)
+        dist, idx = dist.reshape(len(uv), k), idx.reshape(len(uv), k)
+        valid = np.isfinite(dist)
+        zz = np.where(valid, z[np.minimum(idx, len(z) - 1)], np.nan)
+        ok = valid.any(axis=1)
+        depth = np.nanmedian(np.where(ok[:, None], zz, 1.0), axis=1)
+        rays = np.c_[uv, np.ones(len(uv))] @ np.linalg.inv(v.K).T @ T[:3, :3].T
+        pts = np.where(ok[:, None], T[:3, 3] + depth[:, None] * rays, pts)
+        return pts, hit | ok
