@@ -151,16 +151,31 @@ def align_first_view(mask: np.ndarray, K: np.ndarray, half_extents, config: Mask
     fit = cfg.search_aspect if fit_aspect is None else fit_aspect
     half0 = np.asarray(half_extents, dtype=np.float64).reshape(3)
     sil = _Silhouette(mask, K, cfg.work_size)
-    ray = _centroid_ray(sil.mask, sil.K)
-    mask_area = sil.mask_area
-    if fit:
-        L = float(half0.max())
-        ratios = sorted(set(cfg.aspect_candidates), reverse=True)
-        halves = [np.array([L, L * a, L * b]) for i, a in enumerate(ratios) for b in ratios[i:]]
-    else:
-        halves = [half0]
-    rotations = _look_rotations(fibonacci_sphere(cfg.n_directions), np.linspace(0, 2 * np.pi, cfg.n_rolls, endpoint=False))
+    scored = _coarse_search(sil, _candidate_halves(half0, fit, cfg), half0, cfg)
+    refined = _refine_best(sil, scored, fit, cfg)
+    best_iou, R, t, half = refined[0]
+    cands = [(iou, _probe_camera(Rc, tc)) for iou, Rc, tc, _ in refined]
+    return MaskAlignResult(T_probe_camera=_probe_camera(R, t), iou=float(best_iou), half_extents=half,
+                           n_evaluated=sil.n, candidates=cands)
 
+
+def _candidate_halves(half0: np.ndarray, fit: bool, cfg: MaskAlignConfig) -> list[np.ndarray]:
+    """Cuboids tried in the coarse search: the given one, or (fitting the aspect) every pair of ratios of the
+    shorter half sides to the longest one."""
+    if not fit:
+        return [half0]
+    L = float(half0.max())
+    ratios = sorted(set(cfg.aspect_candidates), reverse=True)
+    return [np.array([L, L * a, L * b]) for i, a in enumerate(ratios) for b in ratios[i:]]
+
+
+def _coarse_search(sil: _Silhouette, halves: list[np.ndarray], half0: np.ndarray,
+                   cfg: MaskAlignConfig) -> list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]:
+    """(IoU, R_cam_probe, t_cam_probe, half extents) of every sampled orientation and cuboid, best first; each
+    placed on the mask's centroid ray at the depth that matches the mask's area."""
+    ray = _centroid_ray(sil.mask, sil.K)
+    rotations = _look_rotations(fibonacci_sphere(cfg.n_directions),
+                                np.linspace(0, 2 * np.pi, cfg.n_rolls, endpoint=False))
     scored = []
     d_ref = 10.0 * float(np.linalg.norm(half0))
     for half in halves:
@@ -169,27 +184,33 @@ def align_first_view(mask: np.ndarray, K: np.ndarray, half_extents, config: Mask
             a = _projected_area(R, half, sil.K, d_ref, ray)
             if a <= 0:
                 continue
-            depth = d_ref * np.sqrt(a / mask_area)
+            depth = d_ref * np.sqrt(a / sil.mask_area)
             if depth < 1.2 * np.linalg.norm(half):
                 depth = 1.2 * np.linalg.norm(half)
             t = depth * ray
             scored.append((sil.iou(R, t, half), R, t, half))
     scored.sort(key=lambda s: -s[0])
+    return scored
 
-    # Local refinement on (rotation vector, log depth, image-plane shift[, log aspect]).
-    def unpack(x, R0, t0, h0):
-        R = se3.so3_exp(x[:3]) @ R0
-        t = t0 * np.exp(x[3]) + np.array([x[4], x[5], 0.0]) * t0[2]
-        h = h0.copy()
-        if fit and len(x) > 6:
-            order = np.argsort(-h0)
-            h[order[1]] = min(h0[order[0]], h0[order[1]] * np.exp(x[6]))
-            h[order[2]] = min(h0[order[0]], h0[order[2]] * np.exp(x[7]))
-        return R, t, h
 
+def _unpack(x: np.ndarray, R0: np.ndarray, t0: np.ndarray, h0: np.ndarray, fit: bool):
+    """(R, t, half extents) of a local step x = (rotation vector, log depth, image-plane shift[, log aspect])."""
+    R = se3.so3_exp(x[:3]) @ R0
+    t = t0 * np.exp(x[3]) + np.array([x[4], x[5], 0.0]) * t0[2]
+    h = h0.copy()
+    if fit and len(x) > 6:
+        order = np.argsort(-h0)
+        h[order[1]] = min(h0[order[0]], h0[order[1]] * np.exp(x[6]))
+        h[order[2]] = min(h0[order[0]], h0[order[2]] * np.exp(x[7]))
+    return R, t, h
+
+
+def _refine_best(sil: _Silhouette, scored, fit: bool,
+                 cfg: MaskAlignConfig) -> list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]:
+    """The n_refine best distinct coarse candidates, each refined locally, best first."""
     refined = []
     seen = []
-    for iou0, R0, t0, h0 in scored:
+    for _, R0, t0, h0 in scored:
         if len(refined) >= cfg.n_refine:
             break
         # skip near-duplicates of an already refined candidate (same silhouette, symmetric box)
@@ -197,27 +218,30 @@ def align_first_view(mask: np.ndarray, K: np.ndarray, half_extents, config: Mask
                for Rs, hs in seen):
             continue
         seen.append((R0, h0))
-        x0 = np.zeros(8 if fit else 6)
-        simplex_step = np.array([0.15, 0.15, 0.15, 0.1, 0.05, 0.05, 0.3, 0.3][: len(x0)])
-        res = minimize(lambda x: -sil.iou(*unpack(x, R0, t0, h0)), x0, method="Nelder-Mead",
-                       options={"maxiter": cfg.refine_iters, "xatol": 1e-4, "fatol": 1e-5,
-                                "initial_simplex": np.vstack([x0, x0 + np.diag(simplex_step)])})
-        R1, t1, h1 = unpack(res.x, R0, t0, h0)
-        # second, finer pass from the improved point
-        res2 = minimize(lambda x: -sil.iou(*unpack(x, R1, t1, h1)), np.zeros_like(x0), method="Nelder-Mead",
-                        options={"maxiter": cfg.refine_iters, "xatol": 1e-5, "fatol": 1e-6,
-                                 "initial_simplex": np.vstack([x0, x0 + np.diag(simplex_step * 0.2)])})
-        R2, t2, h2 = unpack(res2.x, R1, t1, h1)
-        refined.append((sil.iou(R2, t2, h2), R2, t2, h2))
+        refined.append(_refine_candidate(sil, R0, t0, h0, fit, cfg))
     refined.sort(key=lambda s: -s[0])
-    best_iou, R, t, half = refined[0]
+    return refined
+
+
+def _refine_candidate(sil: _Silhouette, R0: np.ndarray, t0: np.ndarray, h0: np.ndarray, fit: bool,
+                      cfg: MaskAlignConfig) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    """(IoU, R, t, half extents) after two Nelder-Mead passes on the IoU: a coarse one, then a finer one from it."""
+    x0 = np.zeros(8 if fit else 6)
+    simplex_step = np.array([0.15, 0.15, 0.15, 0.1, 0.05, 0.05, 0.3, 0.3][: len(x0)])
+    res = minimize(lambda x: -sil.iou(*_unpack(x, R0, t0, h0, fit)), x0, method="Nelder-Mead",
+                   options={"maxiter": cfg.refine_iters, "xatol": 1e-4, "fatol": 1e-5,
+                            "initial_simplex": np.vstack([x0, x0 + np.diag(simplex_step)])})
+    R1, t1, h1 = _unpack(res.x, R0, t0, h0, fit)
+    res2 = minimize(lambda x: -sil.iou(*_unpack(x, R1, t1, h1, fit)), np.zeros_like(x0), method="Nelder-Mead",
+                    options={"maxiter": cfg.refine_iters, "xatol": 1e-5, "fatol": 1e-6,
+                             "initial_simplex": np.vstack([x0, x0 + np.diag(simplex_step * 0.2)])})
+    R2, t2, h2 = _unpack(res2.x, R1, t1, h1, fit)
+    return sil.iou(R2, t2, h2), R2, t2, h2
+
+
+def _probe_camera(R_cam_probe: np.ndarray, t_cam_probe: np.ndarray) -> np.ndarray:
+    """[4,4] T_probe_camera of the camera-from-probe rotation and translation."""
     T_cam_probe = np.eye(4)
-    T_cam_probe[:3, :3] = R
-    T_cam_probe[:3, 3] = t
-    cands = []
-    for iou, Rc, tc, _ in refined:
-        Tc = np.eye(4)
-        Tc[:3, :3], Tc[:3, 3] = Rc, tc
-        cands.append((iou, se3.invert(Tc)))
-    return MaskAlignResult(T_probe_camera=se3.invert(T_cam_probe), iou=float(best_iou), half_extents=half,
-                           n_evaluated=sil.n, candidates=cands)
+    T_cam_probe[:3, :3] = R_cam_probe
+    T_cam_probe[:3, 3] = t_cam_probe
+    return se3.invert(T_cam_probe)

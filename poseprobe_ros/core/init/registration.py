@@ -96,7 +96,6 @@ def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, 
             bundle adjustment).
     """
     cfg = pnp_config or PnPConfig()
-
     outlines = [(v.T_probe_camera, (silhouettes or {}).get(v.index)) for v in posed]
 
     def tangency_deg(T: np.ndarray) -> float:
@@ -107,6 +106,40 @@ def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, 
             v = next(p for p in posed if p.index == index)
             return lift_pixels(sdf_fn, v.T_probe_camera, v.K, uv, aabb, lift_config)
 
+    lifted = _lift_matches(posed, matches, lift_fn)
+    res = solve_pnp(lifted.points, lifted.uv, K_new, probe_radius, pnp_config, seed=seed)
+    if use_relative_pose:
+        _prefer_relative_pose(res, K_new, posed, matches, lift_fn, tangency_deg, cfg)
+    if res.ok:
+        support = epipolar_support(res.T_probe_camera, K_new, posed, matches)
+        if support < cfg.min_support:
+            res.ok = False
+            res.reason = (f"weak registration: {support} matches agree with the pose epipolarly "
+                          f"(< {cfg.min_support}); waiting for more posed views")
+    if not res.ok and lifted.n_matches == 0:
+        res.reason = "no probe matches with any registered view"
+    return Registration(pnp=res, n_matches=lifted.n_matches, n_lifted=len(lifted.points),
+                        per_view_inliers=_per_view_inliers(res, lifted, K_new, posed, matches))
+
+
+@dataclass
+class _LiftedMatches:
+    """The matches' ends in the new view whose posed-view ends hit the probe, with the 3-D points they lift to."""
+
+    points: np.ndarray
+    """[M,3] probe points."""
+    uv: np.ndarray
+    """[M,2] their pixels in the new view."""
+    owner: np.ndarray
+    """[M] posed-view index each came from."""
+    local: np.ndarray
+    """[M] its position among that view's matches."""
+    n_matches: int
+    """Probe matches with posed views before lifting."""
+
+
+def _lift_matches(posed: list[PosedView], matches: dict[int, Matches], lift_fn: LiftFn) -> _LiftedMatches:
+    """Lifts every posed view's match ends onto the probe and keeps those that hit it."""
     pts, uv, owner, local = [], [], [], []
     n_matches = 0
     for view in posed:
@@ -119,55 +152,55 @@ def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, 
         uv.append(m.uv_b[hit])
         owner.append(np.full(int(hit.sum()), view.index))
         local.append(np.nonzero(hit)[0])
-    if pts:
-        pts_all, uv_all = np.concatenate(pts), np.concatenate(uv)
-        owner_all, local_all = np.concatenate(owner), np.concatenate(local)
-    else:
-        pts_all, uv_all = np.zeros((0, 3)), np.zeros((0, 2))
-        owner_all, local_all = np.zeros(0, int), np.zeros(0, int)
-    res = solve_pnp(pts_all, uv_all, K_new, probe_radius, pnp_config, seed=seed)
+    if not pts:
+        return _LiftedMatches(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0, int), np.zeros(0, int), n_matches)
+    return _LiftedMatches(np.concatenate(pts), np.concatenate(uv), np.concatenate(owner), np.concatenate(local),
+                          n_matches)
+
+
+def _prefer_relative_pose(res: PnPResult, K_new: np.ndarray, posed: list[PosedView], matches: dict[int, Matches],
+                          lift_fn: LiftFn, tangency_deg: Callable[[np.ndarray], float], cfg: PnPConfig) -> None:
+    """Replaces the PnP result in place by the relative-pose candidate when that one agrees with the silhouettes
+    and explains more matches epipolarly: a shape-independent alternative for lifted points on a wrong shape (a
+    can seen as a cuboid)."""
     pnp_tangency = tangency_deg(res.T_probe_camera) if res.ok else 0.0
     pnp_consistent = res.ok and pnp_tangency <= cfg.max_tangency_deg
-    if use_relative_pose:
-        # A shape-independent alternative: epipolar geometry with the best-matched posed view, scaled
-        # by the probe. Kept when it explains more matches epipolarly than the PnP pose, or when PnP
-        # failed because the lifted points sit on a wrong shape (a can seen as a cuboid).
-        best = max(posed, key=lambda v: len(matches.get(v.index, ())), default=None)
-        min_support = cfg.min_inliers
-        if best is not None and len(matches.get(best.index, ())) >= 12:
-            cand = relative_pose_candidate(best, matches[best.index], K_new, lift_fn)
-            if cand is not None and tangency_deg(cand) <= cfg.max_tangency_deg:
-                n_rel = epipolar_support(cand, K_new, posed, matches)
-                n_pnp = epipolar_support(res.T_probe_camera, K_new, posed, matches) if pnp_consistent else 0
-                if n_rel > n_pnp and n_rel >= min_support:
-                    why = "" if pnp_consistent else f"; PnP alone: {res.reason}"
-                    if res.ok and not pnp_consistent:
-                        why = f"; PnP pose off the silhouettes by {pnp_tangency:.1f} deg"
-                    res.ok = pnp_consistent = True
-                    res.T_probe_camera = cand
-                    res.reason = f"registered by relative pose ({n_rel} vs {n_pnp} epipolar inliers{why})"
-    if res.ok:
-        support = epipolar_support(res.T_probe_camera, K_new, posed, matches)
-        if support < cfg.min_support:
-            res.ok = False
-            res.reason = (f"weak registration: {support} matches agree with the pose epipolarly "
-                          f"(< {cfg.min_support}); waiting for more posed views")
-    if not res.ok and n_matches == 0:
-        res.reason = "no probe matches with any registered view"
+    # epipolar geometry with the best-matched posed view, scaled by the probe
+    best = max(posed, key=lambda v: len(matches.get(v.index, ())), default=None)
+    if best is None or len(matches.get(best.index, ())) < 12:
+        return
+    cand = relative_pose_candidate(best, matches[best.index], K_new, lift_fn)
+    if cand is None or tangency_deg(cand) > cfg.max_tangency_deg:
+        return
+    n_rel = epipolar_support(cand, K_new, posed, matches)
+    n_pnp = epipolar_support(res.T_probe_camera, K_new, posed, matches) if pnp_consistent else 0
+    if n_rel > n_pnp and n_rel >= cfg.min_inliers:
+        why = "" if pnp_consistent else f"; PnP alone: {res.reason}"
+        if res.ok and not pnp_consistent:
+            why = f"; PnP pose off the silhouettes by {pnp_tangency:.1f} deg"
+        res.ok = True
+        res.T_probe_camera = cand
+        res.reason = f"registered by relative pose ({n_rel} vs {n_pnp} epipolar inliers{why})"
+
+
+def _per_view_inliers(res: PnPResult, lifted: _LiftedMatches, K_new: np.ndarray, posed: list[PosedView],
+                      matches: dict[int, Matches]) -> dict[int, np.ndarray]:
+    """Posed-view index -> [N_matches] bool: lifted PnP inliers, and (registered) matches verified by their own
+    essential matrix."""
     per_view = {}
     for view in posed:
         m = matches.get(view.index)
         if m is None:
             continue
         flags = np.zeros(len(m), bool)
-        sel = owner_all == view.index
-        flags[local_all[sel]] = res.inliers[sel]
+        sel = lifted.owner == view.index
+        flags[lifted.local[sel]] = res.inliers[sel]
         if res.ok and len(m):
             # also keep matches verified by their own essential matrix: shape- and pose-independent, so the
             # bundle adjustment is not fed only the matches that agree with a possibly biased first pose
             flags |= essential_inliers(m.uv_a, view.K, m.uv_b, K_new)
         per_view[view.index] = flags
-    return Registration(pnp=res, n_matches=n_matches, n_lifted=len(pts_all), per_view_inliers=per_view)
+    return per_view
 
 
 def epipolar_support(T_new: np.ndarray, K_new: np.ndarray, posed: list[PosedView], matches: dict[int, Matches],
