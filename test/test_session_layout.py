@@ -1,20 +1,21 @@
-"""Size limits of the session package (issue 21): no class over 300 lines, no function over 80, facade under 250."""
+"""Size limits (issue 21): no class in the package over 300 lines, no function over 80; the session facade under 250."""
 from __future__ import annotations
 
 import ast
 from pathlib import Path
 
-PACKAGE = Path(__file__).resolve().parents[1] / "poseprobe_ros" / "session"
+ROOT = Path(__file__).resolve().parents[1] / "poseprobe_ros"
+PACKAGE = ROOT / "session"
 MAX_CLASS, MAX_FUNCTION, MAX_FACADE = 300, 80, 250
 
 
 def _definitions():
-    """(file, node) of every class and function definition in the package, nested ones included."""
-    for path in sorted(PACKAGE.glob("*.py")):
+    """(file, node) of every class and function definition in poseprobe_ros/, nested ones included."""
+    for path in sorted(ROOT.rglob("*.py")):
         tree = ast.parse(path.read_text(), filename=str(path))
         for node in ast.walk(tree):
             if isinstance(node, (ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
-                yield path.name, node
+                yield str(path.relative_to(ROOT)), node
 
 
 def _lines(node: ast.AST) -> int:
