@@ -209,8 +209,8 @@ class ObjectBranch:
 
 def learned_object_branch(config, half_extents: np.ndarray, template_resolution: int = 96,
                           branch_config: ObjectBranchConfig | None = None) -> ObjectBranch:
-    """`PoseProbePipeline(object_branch_factory=...)`: the paper's object branch (ObjectBranchConfig defaults
-    unless `branch_config`) on a cuboid template of the pipeline's fitted extents, on the pipeline's device."""
+    """The paper's object branch (ObjectBranchConfig defaults unless `branch_config`) on a cuboid template of the
+    pose pipeline's fitted extents, on its device (joint training, core/scene/joint.py)."""
     from ..probe.template import CuboidTemplate
 
     template = CuboidTemplate(np.asarray(half_extents, dtype=np.float64), template_resolution)

@@ -13,8 +13,6 @@ and its refinement), render, facade (PoseProbePipeline) and capture (estimate_ca
 """
 from .capture import PipelineRun, estimate_capture
 from .facade import PoseProbePipeline
-from .shape import ObjectBranch, ObjectBranchFactory
 from .views import ViewEstimate
 
-__all__ = ["ObjectBranch", "ObjectBranchFactory", "PipelineRun", "PoseProbePipeline", "ViewEstimate",
-           "estimate_capture"]
+__all__ = ["PipelineRun", "PoseProbePipeline", "ViewEstimate", "estimate_capture"]

@@ -8,7 +8,6 @@ from typing import Callable
 from ..config import PipelineConfig
 from ..types import Frame
 from .facade import PoseProbePipeline
-from .shape import ObjectBranchFactory
 from .views import ViewEstimate
 
 
@@ -26,12 +25,11 @@ class PipelineRun:
 
 def estimate_capture(frames: list[Frame], config: PipelineConfig | None = None,
                      progress: Callable[[list[ViewEstimate], dict], None] | None = None,
-                     object_branch_factory: ObjectBranchFactory | None = None,
                      max_steps: int | None = None, steps_per_view: int = 0) -> PipelineRun:
     """Run add_view on every frame (each registration is followed by the incremental bundle adjustment;
     steps_per_view > 0 adds refinement steps there; failures retried once), then refine; returns
     estimates and stage times."""
-    pipe = PoseProbePipeline(config, object_branch_factory)
+    pipe = PoseProbePipeline(config)
     t0 = time.perf_counter()
     for f in frames:
         est = pipe.add_view(f)

@@ -15,7 +15,7 @@ from .adjustment import PoseAdjuster
 from .matches import MatchCache
 from .registrar import ViewRegistrar
 from .render import render_probe
-from .shape import ObjectBranchFactory, ProbeShape
+from .shape import ProbeShape
 from .timing import StageTimer
 from .trust import ViewTrust
 from .views import ViewEstimate, ViewSet
@@ -26,13 +26,10 @@ class PoseProbePipeline:
 
     Args:
         config: PipelineConfig.
-        object_branch_factory: optional learned object branch; refine() steps it after the geometric refinement.
     """
 
-    def __init__(self, config: PipelineConfig | None = None,
-                 object_branch_factory: ObjectBranchFactory | None = None) -> None:
+    def __init__(self, config: PipelineConfig | None = None) -> None:
         self.config = config or PipelineConfig()
-        self._factory = object_branch_factory
         self._matches: MatchCache | None = None
         self.reset()
 
@@ -42,7 +39,7 @@ class PoseProbePipeline:
         cfg = self.config
         self._views = ViewSet()
         self._timer = StageTimer()
-        self._shape = ProbeShape(cfg, self._views, self._factory)
+        self._shape = ProbeShape(cfg, self._views)
         self._matches = MatchCache(cfg, self._views, self._timer, previous=self._matches)
         self._trust = ViewTrust(cfg, self._views, self._matches, self._shape)
         self._adjuster = PoseAdjuster(cfg, self._views, self._matches, self._shape, self._trust, self._timer)
@@ -121,7 +118,7 @@ class PoseProbePipeline:
 
         Bundle adjustment of every registered pose with the full-image matches (when the view set
         changed since the last one), then steps of the cuboid fit (the probe's proportions, used for
-        lifting and the mesh) and of the learned object branch when one was given.
+        lifting and the mesh).
 
         Checks should_stop() before every step; on_progress(estimates, losses) after every step.
         """
@@ -138,8 +135,6 @@ class PoseProbePipeline:
                 terms = self._shape.step()
             if on_progress is not None:
                 on_progress(self.estimates(), terms)
-        if steps > 0 and self._shape.learned:
-            self._trust.assess()  # the learned branch moves the poses
 
     # -- outputs --------------------------------------------------------------------------
     def probe_mesh(self, resolution: int = 96) -> tuple[np.ndarray, np.ndarray]:
@@ -151,9 +146,6 @@ class PoseProbePipeline:
         """rgb uint8 [H,W,3] and depth float32 [H,W] (camera z, 0 = no probe) of the probe from a camera.
 
         Colour is borrowed from the registered view whose direction to the probe is closest
-        (surface points projected into it); the learned object branch, when present, renders instead.
+        (surface points projected into it).
         """
-        branch = self._shape.branch_renderer()
-        if branch is not None:
-            return branch.render(T_probe_camera, camera)
         return render_probe(self._shape.sdf_fn(), self._shape.aabb(), self._views, T_probe_camera, camera)
