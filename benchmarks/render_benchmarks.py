@@ -125,6 +125,22 @@ def poses_replay() -> str:
         ["bag", "views", "reported", "rot um", "trans um", "rot pa", "trans pa", "wall s"], rows))
 
 
+@renderer
+def poses_replay_before_after() -> str:
+    """The redesign's accuracy check: the same bags through replay() before it (777482f) and now."""
+    before, after = (by_bag(load(n)["rows"]) for n in ("results_poses_replay_777482f.json", "results_poses_replay.json"))
+
+    def cell(r: dict | None, key: str) -> str:
+        if r is None or "error" in r:
+            return "0 (refused)" if r is not None and key == "registered" else "–"
+        return str(r[key]) if key == "registered" else f(r[key])
+
+    rows = [[bag, *(f"{cell(before.get(bag), k)} / {cell(after.get(bag), k)}"
+                    for k in ("registered", "umeyama_rot_deg", "umeyama_trans_x100"))] for bag in before]
+    return block(("results_poses_replay_777482f.json", "results_poses_replay.json"), table(
+        ["bag", "reported (before / now)", "rot um deg", "trans um x100"], rows))
+
+
 def pose_rows(rows: list[dict], first: bool = True) -> list[list[str]]:
     out = []
     for r in rows:
