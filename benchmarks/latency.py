@@ -133,7 +133,7 @@ def summarise(runs: list[dict]) -> dict:
         "first_pose_s": per_keyframe,
         "worst_first_pose_s": med([max((v for v in r["first_pose_s"] if v is not None), default=None) for r in ok]),
         "unposed_keyframes": max(sum(v is None for v in r["first_pose_s"]) for r in ok),
-        "mean_rot_deg": med([r["mean_rot_deg"] for r in ok]),
+        "mean_rot_deg": med([r.get("mean_rot_deg") for r in ok]),  # DDS runs read no accuracy
     }
 
 

@@ -309,11 +309,19 @@ def arm_cell_sweep() -> str:
 
 @renderer
 def latency_replay() -> str:
+    return latency_table("results_latency.json")
+
+
+@renderer
+def latency_dds() -> str:
+    return latency_table("results_latency_dds.json")
+
+
+def latency_table(name: str) -> str:
     import latency
 
-    data = load("results_latency.json")
-    body = latency.report(data).split("\n", 2)[2]  # its own first line is replaced by source()
-    return block(("results_latency.json",), body)
+    body = latency.report(load(name)).split("\n", 2)[2]  # its own first line is replaced by source()
+    return block((name,), body)
 
 
 # -- where a replay's time goes ---------------------------------------------------------------------------------------
