@@ -69,6 +69,9 @@ def source(name: str, header: dict | None = None) -> str:
     """One line: the file, the commit that produced it (or says it is not recorded) and its command."""
     header = load(name) if header is None and name.endswith(".json") else (header or {})
     commit = header.get("commit")
+    row_commits = {r.get("commit") for r in header.get("summary", []) if isinstance(r, dict)} - {None}
+    if not commit and len(row_commits) == 1:  # one checkout timed: its rows name the commit (latency.py)
+        commit = row_commits.pop()
     if commit:
         commit_text = f"commit {commit}"
     else:
