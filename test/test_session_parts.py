@@ -205,13 +205,32 @@ def test_input_gate_pairs_messages_and_drops_the_oldest_when_full():
     cfg = Holder(keyframe_mode="stream", queue_size=2)
     board = StatusBoard(lambda: None, lambda s: None, lambda level, text: None)
     gate = InputGate(cfg, board, lambda: (0, 0), threading.Condition(board.lock), threading.Event())
-    for sec in range(4):
-        f = frame(sec)
-        gate.offer_camera_info(camera_info_from_intrinsics(CAMERA, f.stamp, "cam"), sec * 10**8)
-        gate.offer_image(image_from_array(f.rgb, "rgb8", f.stamp, "cam"), sec * 10**8)
-        gate.offer_mask(image_from_array(f.mask, "mono8", f.stamp, "cam"), sec * 10**8)
-    assert [q.frame.stamp.sec for q in gate.queue] == [2, 3]
+    for k in range(4):  # a 10 Hz stream
+        f = replace(frame(0), stamp=Stamp(0, k * 10**8))
+        gate.offer_camera_info(camera_info_from_intrinsics(CAMERA, f.stamp, "cam"), k * 10**8)
+        gate.offer_image(image_from_array(f.rgb, "rgb8", f.stamp, "cam"), k * 10**8)
+        gate.offer_mask(image_from_array(f.mask, "mono8", f.stamp, "cam"), k * 10**8)
+    assert [q.frame.stamp.nanosec // 10**8 for q in gate.queue] == [2, 3]
     assert board.fields.counters["frames_paired"] == 4 and board.fields.counters["dropped_queue_full"] == 2
+
+
+def test_input_gate_keeps_still_shots_and_drops_the_stream_frame_instead():
+    """Stream mode, a queue of 2: a first frame, two still shots (1 s apart each), then a frame 0.1 s later. The
+    shots wait; the plain frames make room (the first one) or are dropped (the last: only shots are queued)."""
+    from msg_conventions.camera_info import camera_info_from_intrinsics
+    from msg_conventions.image import image_from_array
+
+    cfg = Holder(keyframe_mode="stream", queue_size=2)
+    board = StatusBoard(lambda: None, lambda s: None, lambda level, text: None)
+    gate = InputGate(cfg, board, lambda: (0, 0), threading.Condition(board.lock), threading.Event())
+    for stamp in (Stamp(1, 0), Stamp(2, 0), Stamp(3, 0), Stamp(3, 10**8)):
+        f = replace(frame(0), stamp=stamp)
+        for offer, msg in ((gate.offer_camera_info, camera_info_from_intrinsics(CAMERA, stamp, "cam")),
+                           (gate.offer_image, image_from_array(f.rgb, "rgb8", stamp, "cam")),
+                           (gate.offer_mask, image_from_array(f.mask, "mono8", stamp, "cam"))):
+            offer(msg, stamp.sec * 10**9 + stamp.nanosec)
+    assert [(q.frame.stamp.sec, q.still) for q in gate.queue] == [(2, True), (3, True)]
+    assert board.fields.counters["dropped_queue_full"] == 2
 
 
 # ---- results writer: a results folder from plain data -----------------------------------------
