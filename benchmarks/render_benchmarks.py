@@ -320,6 +320,11 @@ def latency_dds() -> str:
     return latency_table("results_latency_dds.json")
 
 
+@renderer
+def latency_paths() -> str:
+    return latency_table("results_latency_paths.json")
+
+
 def latency_table(name: str) -> str:
     import latency
 
