@@ -10,6 +10,7 @@ results file(s) and returns the table, after one line per file naming it with it
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import re
 import statistics
@@ -310,21 +311,6 @@ def arm_cell_sweep() -> str:
     return block(("results_arm_cell_sweep.json",), arm_cell.markdown_table(load("results_arm_cell_sweep.json")))
 
 
-@renderer
-def latency_replay() -> str:
-    return latency_table("results_latency.json")
-
-
-@renderer
-def latency_dds() -> str:
-    return latency_table("results_latency_dds.json")
-
-
-@renderer
-def latency_paths() -> str:
-    return latency_table("results_latency_paths.json")
-
-
 def latency_table(name: str) -> str:
     import latency
 
@@ -570,16 +556,6 @@ def development_runs(name: str) -> str:
 
 
 @renderer
-def scene_session7() -> str:
-    return development_runs("results_scene_session7.json")
-
-
-@renderer
-def scene_session11() -> str:
-    return development_runs("results_scene_session11.json")
-
-
-@renderer
 def sweep_range_planes() -> str:
     rows = []
     for r in load("results_sweep_range_planes.json")["rows"]:
@@ -615,6 +591,16 @@ def scene_depth_validity() -> str:
     return block(("results_scene_depth_validity.json",), table(
         ["seed", "probe", "views", "valid pixels", "median error, all pixels", "median error, valid pixels",
          "within 10 %, all", "within 10 %, valid"], rows))
+
+
+# -- blocks that differ only by their results file ---------------------------------------------------------------
+
+for _name, _table, _file in (("latency-replay", latency_table, "results_latency.json"),
+                             ("latency-dds", latency_table, "results_latency_dds.json"),
+                             ("latency-paths", latency_table, "results_latency_paths.json"),
+                             ("scene-session7", development_runs, "results_scene_session7.json"),
+                             ("scene-session11", development_runs, "results_scene_session11.json")):
+    RENDERERS[_name] = functools.partial(_table, _file)
 
 
 # -- command line ----------------------------------------------------------------------------------------------------

@@ -286,8 +286,8 @@ def test_scene_worker_trains_in_its_thread_hands_over_and_adopts():
     def train(posed, stage_config, log, should_stop, probe_depths, joint):
         trained_in.append((threading.current_thread().name, len(posed), stage_config.budget_s, probe_depths))
         metrics = {"stopped": False, "train_steps": 4, "train_wall_s": 1.0, "resolution": [W, H], "keyframes": 2}
-        return SceneModel(SimpleNamespace(), SimpleNamespace(render=lambda T, cam: ("rgb", "depth")), metrics, posed,
-                          stage_config)
+        return SceneModel(SimpleNamespace(render=lambda T, cam: ("rgb", "depth"), branch=SimpleNamespace()), metrics,
+                          posed, stage_config)
 
     scene = SceneWorker(lambda: SessionConfig(scene_budget_s=3.0), threading.Event(),
                         lambda job, model: handed.append((job, model)) or True, lambda: None,

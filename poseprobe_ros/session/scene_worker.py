@@ -24,17 +24,21 @@ Posed = list[tuple[Frame, np.ndarray]]
 
 @dataclass
 class SceneModel:
-    """A trained scene branch, its keyframes' depths (renders go through them: depth NaN where unsupported), its
+    """A trained scene branch's keyframe depths (renders go through them: depth NaN where unsupported), its
     training metrics, the (frame, T_probe_camera) it trained on, its stage config."""
 
-    branch: Any
     depths: Any
-    """core/scene/depth_support.KeyframeDepths of `branch`."""
+    """core/scene/depth_support.KeyframeDepths of the trained SceneBranch (`depths.branch`)."""
     metrics: dict
     posed: Posed
     config: Any
     train_s: float = 0.0
     """Wall time of the training call (priors and matching included)."""
+
+    @property
+    def branch(self) -> Any:
+        """The trained SceneBranch."""
+        return self.depths.branch
 
 
 @dataclass
@@ -74,7 +78,7 @@ def train_scene_model(posed: Posed, stage_config, log: Callable[[str], None] | N
                                 should_stop=should_stop, probe_depths=probe_depths, joint=joint)
     metrics["keyframes"] = len(posed)
     metrics["log"] = lines
-    return SceneModel(branch, KeyframeDepths(branch), metrics, list(posed), stage_config, time.perf_counter() - t0)
+    return SceneModel(KeyframeDepths(branch), metrics, list(posed), stage_config, time.perf_counter() - t0)
 
 
 class SceneWorker:

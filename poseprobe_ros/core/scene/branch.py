@@ -25,7 +25,7 @@ from .loss_terms import SceneLossTerms
 from .ray_batch import draw_ray_batch
 from .sampling import render_rays, scene_scale
 from .training_views import ScenePairMatches, SceneView, scene_pair_matches, scene_view
-from .view_render import render_view
+from .view_render import render_view, rgb_to_uint8
 
 PoseFn = Callable[[int], torch.Tensor]
 
@@ -174,7 +174,7 @@ class SceneBranch:
         probe units. `stride` > 1 renders every stride-th pixel (a smaller image).
         """
         rgb, depth, _ = self.render_float(T_probe_camera, camera, stride)
-        return (rgb.clamp(0, 1) * 255.0).round().byte().cpu().numpy(), depth.cpu().numpy().astype(np.float32)
+        return rgb_to_uint8(rgb), depth.cpu().numpy().astype(np.float32)
 
     def render_float(self, T_probe_camera, camera: CameraIntrinsics, stride: int = 1):
         """(rgb [H,W,3] float in [0,1], z-depth [H,W] probe units, opacity [H,W]) as torch tensors."""

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from ..types import CameraIntrinsics
+from .view_render import rgb_to_uint8
 
 
 @dataclass
@@ -102,7 +103,7 @@ class KeyframeDepths:
         with torch.no_grad():
             rgb, depth, opacity = self.branch.render_float(T_probe_camera, camera)
         depth = self.validate(depth.cpu().numpy(), T_probe_camera, camera.K, opacity.cpu().numpy())
-        return (rgb.clamp(0, 1) * 255.0).round().byte().cpu().numpy(), depth
+        return rgb_to_uint8(rgb), depth
 
 
 def valid_fraction(depth: np.ndarray) -> float:

@@ -11,6 +11,11 @@ from ..types import CameraIntrinsics
 from .sampling import SamplingConfig, render_rays
 
 
+def rgb_to_uint8(rgb: torch.Tensor) -> np.ndarray:
+    """A render's float colour [H,W,3] in [0,1] as the uint8 image that is published and written."""
+    return (rgb.clamp(0, 1) * 255.0).round().byte().cpu().numpy()
+
+
 @torch.no_grad()
 def render_view(field, T_probe_camera, camera: CameraIntrinsics, scale: float, sampling: SamplingConfig,
                 chunk: int, device: torch.device, stride: int = 1) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
