@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 import sys
 from dataclasses import dataclass
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -55,6 +56,14 @@ class MatcherConfig:
     """A turn whose matches reach this many epipolar-consistent ones is taken without trying the rest (0: try
     all). Why 200: above every wrong set of the rotation benchmark and below its upright pairs, so most pairs
     pay for one matching instead of four (BENCHMARKS.md, "In-plane rotation of the matches")."""
+    accept_expected_support: int = 40
+    """A turn that other evidence predicts clearly (`expected_margin_deg`) is taken without trying the rest when this
+    many of its matches agree with one fundamental matrix and the caller's check confirms them (0: only at
+    `accept_support`). The check matters: on repetitive walls a wrong turn's matches agreed with one fundamental
+    matrix 86 times (BENCHMARKS.md, "A predicted turn taken early")."""
+    expected_margin_deg: float = 20.0
+    """A predicted in-plane angle counts as clear when it is within this many degrees of a quarter turn. Nearer 45
+    deg both neighbouring turns match, and the lower support could settle on the poorer of the two."""
 
 
 @dataclass
@@ -119,12 +128,21 @@ def unrotate_uv(uv: np.ndarray, quarter_turns: int, width: int, height: int) -> 
     return np.stack([v, height - 1 - u], axis=1)
 
 
-def predicted_quarter_turns(R_a: np.ndarray, R_b: np.ndarray) -> int:
-    """The quarter turn k of image b (np.rot90) that best aligns it with image a, from the cameras' rotations
-    (camera to common frame, x right, y down): the 2D rotation closest to how b's image axes appear in image a."""
+def image_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
+    """The in-plane angle (deg) at which image b appears turned in image a, from the cameras' rotations (camera to
+    common frame, x right, y down): the 2D rotation closest to how b's image axes appear in image a."""
     M = (np.asarray(R_a).T @ np.asarray(R_b))[:2, :2]  # b's u and v axes in camera a's image plane
-    theta = np.degrees(np.arctan2(M[1, 0] - M[0, 1], M[0, 0] + M[1, 1]))  # v down; np.rot90 once turns by -90
-    return int(round(-theta / 90.0)) % 4
+    return float(np.degrees(np.arctan2(M[1, 0] - M[0, 1], M[0, 0] + M[1, 1])))
+
+
+def turn_of_angle(angle_deg: float) -> int:
+    """The quarter turn (np.rot90) of image b that undoes most of an in-plane angle (v down: one rot90 turns -90)."""
+    return int(round(-angle_deg / 90.0)) % 4
+
+
+def off_turn_deg(angle_deg: float) -> float:
+    """How far (deg) an in-plane angle is from the nearest quarter turn (45: between two)."""
+    return abs(((angle_deg + 45.0) % 90.0) - 45.0)
 
 
 def turns_starting_with(first: int, turns: tuple[int, ...]) -> tuple[int, ...]:
@@ -287,7 +305,8 @@ class Matcher:
 
     # -- matching -----------------------------------------------------------------------
     def match(self, key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region: str = "probe",
-              quarter_turns: tuple[int, ...] | None = None) -> Matches:
+              quarter_turns: tuple[int, ...] | None = None, expected_angle_deg: float | None = None,
+              confirm: Callable[[Matches], bool] | None = None) -> Matches:
         """Correspondences between two images.
 
         Args:
@@ -296,10 +315,13 @@ class Matcher:
             region: "probe" keeps matches with both ends inside the (dilated) masks; "scene" keeps all.
             quarter_turns: rotations of image b to try (default: the config's); e.g. (m.quarter_turns,) reuses the
                 rotation an earlier match of the same pair found.
+            expected_angle_deg: the in-plane angle of b in a that other evidence predicts (`image_angle_deg`): its
+                turn is tried first (unless `quarter_turns` leaves it out), and taken at `accept_expected_support`
+                when the angle is within `expected_margin_deg` of it and `confirm` (given the matches) agrees.
         Returns:
-            Matches (possibly empty) of the turn with the most matches that agree with one fundamental matrix (the
-            first to reach `accept_support`, else the first on a tie), uv_b in the unturned image b and the turn in
-            `quarter_turns`.
+            Matches (possibly empty) of the turn with the most matches that agree with one fundamental matrix (a
+            clearly expected turn at `accept_expected_support`, else the first to reach `accept_support`, else the
+            first on a tie), uv_b in the unturned image b and the turn in `quarter_turns`.
         """
         if region not in ("probe", "scene"):
             raise ConfigError(f"region must be 'probe' or 'scene', got {region!r}")
@@ -308,13 +330,20 @@ class Matcher:
             turns = (0,)  # SIFT's orientation assignment makes it rotation invariant already
         if len(turns) == 1:
             return self._match_turned(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, turns[0] % 4)
+        clear = False
+        if expected_angle_deg is not None and turn_of_angle(expected_angle_deg) in {k % 4 for k in turns}:
+            turns = turns_starting_with(turn_of_angle(expected_angle_deg), turns)
+            clear = off_turn_deg(expected_angle_deg) <= self.config.expected_margin_deg
         best, best_support = Matches.empty(), -1
-        for k in turns:  # full-size matching at each turn, the most epipolar-consistent set wins
+        for n, k in enumerate(turns):  # full-size matching at each turn, the most epipolar-consistent set wins
             m = self._match_turned(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, k % 4)
             support = fundamental_support(m.uv_a, m.uv_b, self.config.epipolar_px)
             if support > best_support:
                 best, best_support = m, support
             if self.config.accept_support and support >= self.config.accept_support:
+                break
+            if (clear and n == 0 and self.config.accept_expected_support
+                    and support >= self.config.accept_expected_support and (confirm is None or confirm(m))):
                 break
         return best
 

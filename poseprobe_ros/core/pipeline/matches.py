@@ -10,7 +10,7 @@ from ..config import PipelineConfig
 from ..geometry.camera import undistort_uv
 from ..geometry.epipolar import sampson_px
 from ..init.geometric_refine import PairMatches
-from ..init.matching import Matcher, Matches, predicted_quarter_turns, turns_starting_with
+from ..init.matching import Matcher, Matches, image_angle_deg
 from ..init.registration import essential_inliers
 from .timing import StageTimer
 from .views import ViewSet
@@ -59,18 +59,27 @@ class MatchCache:
             with self._timer.stage("matching"):
                 # the in-plane rotation is searched again, not taken from the probe's matches: a low-texture
                 # probe's wrong turn would make these matches agree with its wrong pose. Posed views start the
-                # search at the turn their poses predict: only the order changes, a turn is still taken early
-                # only at accept_support.
-                turns = None
+                # search at the turn their poses predict, taken at accept_expected_support where the prediction is
+                # clear and the matches agree with the poses: a wrong pose predicts a wrong turn, whose matches do
+                # not agree with it, and the search goes on to the turn with the most support.
+                expected = None
                 if va.estimate.registered and vb.estimate.registered:
-                    first = predicted_quarter_turns(va.estimate.T_probe_camera[:3, :3],
-                                                    vb.estimate.T_probe_camera[:3, :3])
-                    turns = turns_starting_with(first, tuple(self._scene_matcher.config.quarter_turns))
+                    expected = image_angle_deg(va.estimate.T_probe_camera[:3, :3], vb.estimate.T_probe_camera[:3, :3])
                 m = self._scene_matcher.match(a, va.frame.rgb, va.frame.mask, b, vb.frame.rgb, vb.frame.mask,
-                                              region="scene", quarter_turns=turns)
+                                              region="scene", expected_angle_deg=expected,
+                                              confirm=lambda m: self._agree_with_poses(a, b, m))
             self._scene[(a, b)] = Matches(undistort_uv(m.uv_a, va.frame.camera),
                                           undistort_uv(m.uv_b, vb.frame.camera), m.confidence)
         return self._scene[(a, b)]
+
+    def _agree_with_poses(self, a: int, b: int, m: Matches) -> bool:
+        """Whether at least accept_expected_support of raw matches m (view a, view b) lie within scene_epipolar_px of
+        the epipolar lines the two views' poses give: wrong matches that agree with each other do not."""
+        va, vb = self._views[a], self._views[b]
+        near = sampson_px(va.estimate.T_probe_camera, va.K, vb.estimate.T_probe_camera, vb.K,
+                          undistort_uv(m.uv_a, va.frame.camera), undistort_uv(m.uv_b, vb.frame.camera))
+        agreeing = int((near < self.config.bundle_adjust.scene_epipolar_px).sum())
+        return agreeing >= self._scene_matcher.config.accept_expected_support
 
     def computed_scene(self) -> dict[tuple[int, int], Matches]:
         """(a, b) with a < b -> the full-image matches computed so far, in the order they were computed."""

@@ -79,6 +79,38 @@ def test_learned_matcher_finds_a_quarter_turned_view():
     assert right(searched) >= 0.9 * len(searched)
 
 
+def test_expected_turn_is_taken_at_the_lower_support_and_a_wrong_one_is_searched_past(monkeypatch):
+    """A clearly expected turn that reaches accept_expected_support ends the search at one matching; a wrong one
+    (its matches far below that support) does not stop it, nor does an angle near 45 deg, where two turns match, nor
+    matches that the caller's check does not confirm."""
+    a = _textured(seed=3)
+    mask_a = np.zeros((360, 480), bool)
+    mask_a[60:300, 120:360] = True
+    R = cv2.getRotationMatrix2D((240.0, 180.0), 100.0, 0.95)
+    H = np.vstack([R, [0.0, 0.0, 1.0]])
+    b = cv2.warpPerspective(a, H, (480, 360))
+    mask_b = cv2.warpPerspective(mask_a.astype(np.uint8), H, (480, 360)) > 0
+    # accept_support above any set here: only the expected turn's lower threshold can stop the search early
+    matcher = Matcher(MatcherConfig(backend="aliked", probe_crop_px=480, accept_support=100000))
+    tried = []
+    match_turned = matcher._match_turned
+    monkeypatch.setattr(matcher, "_match_turned", lambda *args: tried.append(args[-1]) or match_turned(*args))
+    assert matcher.match(0, a, mask_a, 1, b, mask_b, expected_angle_deg=95.0).quarter_turns == 3
+    assert tried == [3]
+    tried.clear()
+    assert matcher.match(0, a, mask_a, 1, b, mask_b, expected_angle_deg=-85.0).quarter_turns == 3  # a wrong turn
+    assert tried[0] == 1 and sorted(tried) == [0, 1, 2, 3]
+    tried.clear()
+    matcher.match(0, a, mask_a, 1, b, mask_b, expected_angle_deg=50.0)  # near 45 deg: first, but not taken early
+    assert tried[0] == 3 and sorted(tried) == [0, 1, 2, 3]
+    tried.clear()
+    matcher.match(0, a, mask_a, 1, b, mask_b, expected_angle_deg=95.0, confirm=lambda m: False)  # other evidence: no
+    assert tried[0] == 3 and sorted(tried) == [0, 1, 2, 3]
+    tried.clear()
+    matcher.match(0, a, mask_a, 1, b, mask_b, quarter_turns=(0, 2), expected_angle_deg=95.0)  # not a turn to try
+    assert tried == [0, 2]
+
+
 def _turned(uv: np.ndarray, k: int, width: int, height: int) -> np.ndarray:
     """Pixels of the image in np.rot90(image, k): unrotate_uv inverted (it is affine)."""
     basis = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
@@ -97,7 +129,7 @@ def _image_angle_deg(uv_a: np.ndarray, uv_b: np.ndarray) -> float:
 @pytest.mark.parametrize("roll_b", range(-180, 180, 25))
 def test_predicted_quarter_turns_aligns_the_projected_scene(roll_b, centre_b):
     """The predicted turn of image b leaves the scene within 45 deg of how image a sees it."""
-    from poseprobe_ros.core.init.matching import predicted_quarter_turns, turns_starting_with
+    from poseprobe_ros.core.init.matching import image_angle_deg, turn_of_angle, turns_starting_with
     from poseprobe_ros.synth.views import look_at
 
     rng = np.random.default_rng(roll_b + 200)
@@ -112,7 +144,7 @@ def test_predicted_quarter_turns_aligns_the_projected_scene(roll_b, centre_b):
     T_a = look_at(np.array([1.5, 0.2, 0.8]), np.zeros(3), roll_deg=5.0)
     T_b = look_at(np.array(centre_b), np.zeros(3), roll_deg=roll_b)
     uv_a, uv_b = project(T_a), project(T_b)
-    k = predicted_quarter_turns(T_a[:3, :3], T_b[:3, :3])
+    k = turn_of_angle(image_angle_deg(T_a[:3, :3], T_b[:3, :3]))
     residual = _image_angle_deg(uv_a, _turned(uv_b, k, width, height))
     unturned = _image_angle_deg(uv_a, uv_b)
     if abs((unturned % 90.0) - 45.0) > 10.0:  # near 45 deg either neighbour is as good
