@@ -22,12 +22,16 @@ Convention:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
+from typing import Callable
 
 import numpy as np
 from scipy.optimize import least_squares
 
 from ..init.geometric_refine import PairMatches
 from ..init.silhouette import Silhouette, tangency_residuals
+
+_FD_STEP = float(np.finfo(float).eps) ** 0.5  # scipy's relative step for 2-point differences
 
 
 @dataclass
@@ -53,6 +57,10 @@ class BundleAdjustConfig:
     """Solve / drop-outliers rounds."""
     max_nfev: int = 100
     """Jacobian evaluations per solve."""
+    per_view_jacobian: bool = True
+    """Finite differences per view over only the residuals that depend on it; False: scipy's own over every
+    residual for every parameter (the same Jacobian at a cost growing with views x residuals; kept as the
+    reference the benchmarks and tests compare against)."""
     scene_matches: bool = True
     """Also use full-image matches (the scene branch's L_GeoSce): they see far more of the field of view
     than the probe and break the rotation/translation ambiguity of a small object."""
@@ -184,6 +192,9 @@ class _Problem:
         self.col = {k: 6 * n for n, k in enumerate(self.free)}
         self.n_pose = 6 * len(self.free)
         self.n_params = self.n_pose
+        self.blocks = self._blocks()
+        self._of_view = {k: [n for n, (views, _) in enumerate(self.blocks) if k in views] for k in self.free}
+        self._last = None
 
     def pose(self, x: np.ndarray, k: int) -> np.ndarray:
         if k == self.gauge:
@@ -191,32 +202,65 @@ class _Problem:
         c = self.col[k]
         return self.poses0[k] @ se3_exp_np(x[c:c + 6])
 
+    def _blocks(self) -> list[tuple[tuple[int, ...], Callable[[dict[int, np.ndarray]], np.ndarray]]]:
+        """The residuals as blocks, in their order, each with the views it depends on: a view's Jacobian
+        columns are non-zero only in its blocks."""
+        blocks = []
+        for kp in self.pairs:
+            i, j = kp.pair.i, kp.pair.j
+            blocks.append(((i, j), partial(self._distance, kp)))
+            if kp.probe:  # eq:inter only for rays of matches on the probe
+                blocks += [((i,), partial(self._hinge, i, kp.uv_i)), ((j,), partial(self._hinge, j, kp.uv_j))]
+        blocks += [((a, b), partial(self._tangency, a, b, sa, sb)) for a, b, sa, sb in self.sil_pairs]
+        if self.scale_view is not None:
+            blocks.append(((self.scale_view, self.gauge), self._scale_prior))
+        return blocks
+
     def residuals(self, x: np.ndarray) -> np.ndarray:
         T = {k: self.pose(x, k) for k in self.poses0}
-        out = []
-        for kp in self.pairs:
-            p, Ti, Tj, Ki, Kj = kp.pair, T[kp.pair.i], T[kp.pair.j], self.Ks[kp.pair.i], self.Ks[kp.pair.j]
-            out.append(two_view_residuals(Ti, Ki, kp.uv_i, Tj, Kj, kp.uv_j, kp.w))
-            if kp.probe:  # eq:inter only for rays of matches on the probe
-                out.append(self._hinge(Ti, Ki, kp.uv_i))
-                out.append(self._hinge(Tj, Kj, kp.uv_j))
-        for a, b, sa, sb in self.sil_pairs:
-            f = 0.5 * (self.Ks[a][0, 0] + self.Ks[b][0, 0])
-            r = tangency_residuals(T[a], sa, T[b], sb, softness=1.0 / f)  # smooth extremes: one pixel's angle
-            out.append(self.cfg.silhouette_weight * f * np.nan_to_num(r, nan=0.0))
-        if self.scale_view is not None:
-            baseline = np.linalg.norm(T[self.scale_view][:3, 3] - T[self.gauge][:3, 3])
-            out.append(np.array([self.cfg.scale_weight * np.log(baseline / self.baseline0)]))
-        return np.concatenate(out)
+        parts = [fn(T) for _, fn in self.blocks]
+        self._last = (x.copy(), T, parts)  # the solver asks for the Jacobian where it last evaluated
+        return np.concatenate(parts)
 
-    def _hinge(self, T: np.ndarray, K: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        """scipy's 2-point finite differences (same steps, same values), each view's 6 columns from its own
+        blocks only: a Jacobian costs about two residual evaluations per pair, not one per parameter."""
+        if self._last is None or not np.array_equal(self._last[0], x):
+            self.residuals(x)
+        _, T, r0 = self._last
+        start = np.cumsum([0] + [len(r) for r in r0])
+        J = np.zeros((start[-1], self.n_params))
+        h = _FD_STEP * np.where(x >= 0, 1.0, -1.0) * np.maximum(1.0, np.abs(x))
+        for k, c0 in self.col.items():
+            for c in range(c0, c0 + 6):
+                x1 = x.copy()
+                x1[c] = x[c] + h[c]
+                T1 = {**T, k: self.pose(x1, k)}
+                for n in self._of_view[k]:
+                    J[start[n]:start[n + 1], c] = (self.blocks[n][1](T1) - r0[n]) / (x1[c] - x[c])
+        return J
+
+    def _distance(self, kp: _Kept, T: dict[int, np.ndarray]) -> np.ndarray:
+        i, j = kp.pair.i, kp.pair.j
+        return two_view_residuals(T[i], self.Ks[i], kp.uv_i, T[j], self.Ks[j], kp.uv_j, kp.w)
+
+    def _tangency(self, a: int, b: int, sa: Silhouette, sb: Silhouette, T: dict[int, np.ndarray]) -> np.ndarray:
+        f = 0.5 * (self.Ks[a][0, 0] + self.Ks[b][0, 0])
+        r = tangency_residuals(T[a], sa, T[b], sb, softness=1.0 / f)  # smooth extremes: one pixel's angle
+        return self.cfg.silhouette_weight * f * np.nan_to_num(r, nan=0.0)
+
+    def _scale_prior(self, T: dict[int, np.ndarray]) -> np.ndarray:
+        baseline = np.linalg.norm(T[self.scale_view][:3, 3] - T[self.gauge][:3, 3])
+        return np.array([self.cfg.scale_weight * np.log(baseline / self.baseline0)])
+
+    def _hinge(self, k: int, uv: np.ndarray, T: dict[int, np.ndarray]) -> np.ndarray:
         """eq:inter: max(dist(ray, probe centre) - L, 0), in pixels at the probe's distance."""
-        d = _rays(T, K, uv)
+        d = _rays(T[k], self.Ks[k], uv)
         d = d / np.sqrt((d * d).sum(1))[:, None]
-        c = -T[:3, 3]  # probe centre (origin) relative to the camera centre
+        c = -T[k][:3, 3]  # probe centre (origin) relative to the camera centre
         along = d @ c
         dist = np.linalg.norm(c[None] - along[:, None] * d, axis=1)
-        px = K[0, 0] / max(np.linalg.norm(c), 1e-9)
+        px = self.Ks[k][0, 0] / max(np.linalg.norm(c), 1e-9)
         return self.cfg.ray_weight * px * np.maximum(dist - self.radius, 0.0)
 
 
@@ -263,8 +307,8 @@ def bundle_adjust(poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray], pairs
     for _ in range(max(1, cfg.rounds)):
         prob = _Problem(poses, Ks, pairs, keep, on_probe, probe_radius, gauge, cfg, silhouettes)
         x0 = np.zeros(prob.n_params) if x is None else x
-        sol = least_squares(prob.residuals, x0, loss="huber", f_scale=cfg.huber_px, x_scale="jac", method="trf",
-                            max_nfev=cfg.max_nfev)
+        sol = least_squares(prob.residuals, x0, jac=prob.jacobian if cfg.per_view_jacobian else "2-point",
+                            loss="huber", f_scale=cfg.huber_px, x_scale="jac", method="trf", max_nfev=cfg.max_nfev)
         x = sol.x
         T = {k: prob.pose(x, k) for k in poses}
         res_px, valid = _pair_errors(T, Ks, pairs)

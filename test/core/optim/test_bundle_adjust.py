@@ -1,17 +1,24 @@
 """Bundle adjustment (optim/bundle_adjust.py) on exact synthetic correspondences of points on a box."""
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
+from scipy.optimize._numdiff import approx_derivative
 
 from poseprobe_ros.core.geometry.se3 import rotation_angle_deg, se3_exp
 from poseprobe_ros.core.init.geometric_refine import PairMatches
+from poseprobe_ros.core.init.silhouette import silhouette_outline
+from poseprobe_ros.core.optim import bundle_adjust as ba
 from poseprobe_ros.core.optim.bundle_adjust import BundleAdjustConfig, bundle_adjust
 
 from object_synth import look_at
 
 K = np.array([[450.0, 0, 240], [0, 450.0, 180], [0, 0, 1]])
 HALF = np.array([0.06, 0.04, 0.1])
+RING = [(0.45, 0.1, 0.2), (0.3, 0.35, 0.22), (0.02, 0.45, 0.25), (-0.3, 0.35, 0.2), (-0.45, 0.05, 0.24),
+        (-0.3, -0.3, 0.22)]
+"""Camera centres; the first three are the three-view scene's."""
 
 
 def _box_surface(n: int, rng) -> np.ndarray:
@@ -28,11 +35,12 @@ def _project(X, T):
     return uv, Xc[:, 2]
 
 
-def _scene(rng, noise_px=0.2, n=400, outliers=0):
-    poses = {k: look_at(np.array(c)) for k, c in enumerate([(0.45, 0.1, 0.2), (0.3, 0.35, 0.22), (0.02, 0.45, 0.25)])}
+def _scene(rng, noise_px=0.2, n=400, outliers=0, views=3):
+    """Ground-truth poses and the matches of every pair of views (neighbours first)."""
+    poses = {k: look_at(np.array(c)) for k, c in enumerate(RING[:views])}
     X = _box_surface(n, rng)
     pairs = []
-    for i, j in ((0, 1), (1, 2), (0, 2)):
+    for i, j in sorted(((i, j) for i in range(views) for j in range(i + 1, views)), key=lambda p: (p[1] - p[0], p[0])):
         ui, zi = _project(X, poses[i])
         uj, zj = _project(X, poses[j])
         ci, cj = -poses[i][:3, 3], -poses[j][:3, 3]
@@ -49,7 +57,7 @@ def _scene(rng, noise_px=0.2, n=400, outliers=0):
 
 def _perturbed(poses, rng, deg=3.0):
     out = {0: poses[0].copy()}
-    for k in (1, 2):
+    for k in sorted(poses)[1:]:
         xi = np.r_[rng.normal(size=3) * np.radians(deg) / np.sqrt(3), rng.normal(size=3) * 0.01]
         out[k] = poses[k] @ se3_exp(xi)
     return out
@@ -130,3 +138,67 @@ def test_scene_weight_scales_the_pull_of_the_full_image_matches():
 
     assert pull_deg(0.0) < 1e-3
     assert 0.01 < pull_deg(0.3) < pull_deg(1.0)
+
+
+def _outline(T):
+    """The box's silhouette under pose T: the outline of its projected corners' convex hull."""
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * HALF
+    mask = np.zeros((360, 480), np.uint8)
+    cv2.fillConvexPoly(mask, cv2.convexHull(_project(corners, T)[0].astype(np.int32)), 1)
+    return silhouette_outline(mask, K)
+
+
+def _problem(views: int, seed: int = 7):
+    """A bundle adjustment problem with every kind of residual block: probe matches (with the hinge), full-image
+    matches, silhouettes and the scale prior."""
+    rng = np.random.default_rng(seed)
+    gt, pairs = _scene(rng, noise_px=0.2, views=views)
+    _, scene = _scene(rng, noise_px=0.2, n=200, views=views)  # the same cameras, other points
+    start = _perturbed(gt, rng, 1.0)
+    return gt, start, {k: K for k in gt}, pairs, scene, {k: _outline(gt[k]) for k in gt}
+
+
+def _internal(start, Ks, pairs, scene, outlines, cfg):
+    """The solver's _Problem for these inputs, every match kept."""
+    every = pairs + scene
+    keep = [np.ones(len(p.uv_i), bool) for p in every]
+    return ba._Problem(start, Ks, every, keep, [True] * len(pairs) + [False] * len(scene), float(np.linalg.norm(HALF)),
+                       0, cfg, outlines)
+
+
+def test_per_view_jacobian_is_scipys_finite_differences():
+    """Each view's columns from its own residual blocks equal scipy's 2-point differences over all residuals."""
+    _, start, Ks, pairs, scene, outlines = _problem(4)
+    prob = _internal(start, Ks, pairs, scene, outlines, BundleAdjustConfig())
+    x = np.random.default_rng(0).normal(size=prob.n_params) * 1e-3
+    ref = approx_derivative(prob.residuals, x, method="2-point")
+    assert np.abs(prob.jacobian(x) - ref).max() <= 1e-9 * max(1.0, np.abs(ref).max())
+
+
+def test_per_view_jacobian_reaches_the_reference_solvers_poses():
+    _, start, Ks, pairs, scene, outlines = _problem(4)
+    res = {flag: bundle_adjust(start, Ks, pairs, float(np.linalg.norm(HALF)), BundleAdjustConfig(per_view_jacobian=flag),
+                               scene_pairs=scene, silhouettes=outlines) for flag in (True, False)}
+    assert max(rotation_angle_deg(res[True].poses[k][:3, :3], res[False].poses[k][:3, :3]) for k in start) < 1e-4
+    assert max(np.linalg.norm(res[True].poses[k][:3, 3] - res[False].poses[k][:3, 3]) for k in start) < 1e-6
+
+
+@pytest.mark.parametrize("views", [3, 6])
+def test_a_jacobian_costs_a_fixed_number_of_evaluations_per_pair(views, monkeypatch):
+    """At most 12 evaluations of a pair's residuals per Jacobian (6 per free view in it), whatever the number of
+    views; scipy's differences evaluate every pair 6 x (views - 1) times."""
+    _, start, Ks, pairs, scene, outlines = _problem(views)
+    prob = _internal(start, Ks, pairs, scene, outlines, BundleAdjustConfig())
+    calls = []
+    real = ba.two_view_residuals
+    monkeypatch.setattr(ba, "two_view_residuals", lambda *a: calls.append(1) or real(*a))
+    x = np.zeros(prob.n_params)
+    prob.residuals(x)
+    calls.clear()
+    prob.jacobian(x)
+    per_view = len(calls)
+    f0 = prob.residuals(x)
+    calls.clear()
+    approx_derivative(prob.residuals, x, method="2-point", f0=f0)
+    assert per_view <= 12 * len(prob.pairs)
+    assert len(calls) == 6 * (views - 1) * len(prob.pairs)
