@@ -1,5 +1,6 @@
 """Nothing silently wrong: on the toy bag, whose upright probe matches of pairs 0-1 and 0-2 are wrong as a set
-(similar textures on the toy's parts, self-consistent), views are refused with a reason, not registered wrong.
+(similar textures on the toy's parts, self-consistent), every view is refused with a reason or right (< 2 deg),
+never registered wrong.
 The right set of pair 0-1 is a quarter turn away, but the poses it gives are 15-17 deg off (BENCHMARKS.md, "The toy
 bag's turns"): a change that registers them must make them right, not relax this test."""
 from __future__ import annotations
@@ -24,6 +25,9 @@ def test_wrong_match_sets_are_refused_with_a_reason():
     refused = [e for e in run.estimates if not e.registered]
     assert all(e.reason and e.T_probe_camera is None for e in refused)
     registered = [(e.stamp, e.T_probe_camera) for e in run.estimates if e.registered]
-    if len(registered) >= 2:  # whatever is registered must be right
-        ev = evaluate_poses(registered, bag.ground_truth)
-        assert ev.by_alignment["pair_anchored"].mean_rot_deg < 5.0, [e.reason for e in run.estimates]
+    # refused or right, per view: a lone reported view has nothing to agree with and must be held back, and every
+    # reported view of two or more must be within 2 deg (the trust benchmark's "right")
+    assert len(registered) != 1, [e.reason for e in run.estimates]
+    if registered:
+        errors = evaluate_poses(registered, bag.ground_truth).by_alignment["pair_anchored"].rot_deg
+        assert max(errors.values()) < 2.0, (errors, [e.reason for e in run.estimates])
