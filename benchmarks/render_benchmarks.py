@@ -129,10 +129,9 @@ def poses_replay() -> str:
         ["bag", "views", "reported", "rot um", "trans um", "rot pa", "trans pa", "wall s"], rows))
 
 
-@renderer
-def poses_replay_before_after() -> str:
-    """The redesign's accuracy check: the same bags through replay() before it (777482f) and now."""
-    before, after = (by_bag(load(n)["rows"]) for n in ("results_poses_replay_777482f.json", "results_poses_replay.json"))
+def poses_before_after(before_file: str, after_file: str) -> str:
+    """An accuracy check: the same bags through replay() before a change and after it."""
+    before, after = (by_bag(load(n)["rows"]) for n in (before_file, after_file))
 
     def cell(r: dict | None, key: str) -> str:
         if r is None or "error" in r:
@@ -141,8 +140,46 @@ def poses_replay_before_after() -> str:
 
     rows = [[bag, *(f"{cell(before.get(bag), k)} / {cell(after.get(bag), k)}"
                     for k in ("registered", "umeyama_rot_deg", "umeyama_trans_x100"))] for bag in before]
-    return block(("results_poses_replay_777482f.json", "results_poses_replay.json"), table(
-        ["bag", "reported (before / now)", "rot um deg", "trans um x100"], rows))
+    return block((before_file, after_file), table(
+        ["bag", "reported (before / after)", "rot um deg", "trans um x100"], rows))
+
+
+@renderer
+def turn_support() -> str:
+    """Each turn's matches / right ones / epipolar support per pair, and the most support a wrong turn reached."""
+    data = load("results_turn_support.json")
+    rows = [[r["capture"], "-".join(map(str, r["pair"])), r["region"],
+             *(f"{v['matches']} / {v['right']} / {v['support']}" for v in r["per_turn"].values()),
+             int(r["picked"]) * 90, int(r["most_right"]) * 90] for r in data["rows"]]
+    note = (f"\n\nThe most support of a turn whose matches were mostly wrong: "
+            f"{data['summary']['most_support_of_a_wrong_turn']}.")
+    return block(("results_turn_support.json",), table(
+        ["capture", "pair", "region", "0 deg", "90 deg", "180 deg", "270 deg", "picked by the full search", "most right"], rows) + note)
+
+
+@renderer
+def bundle_adjust_scaling() -> str:
+    """Every recorded bundle_adjust call of a replay re-solved by scipy's differences and by the per-view Jacobian."""
+    rows = [[r["bag"], r["views"], len(r["calls"]), f(r["bundle_adjust_s"], 1), f(r["old_s"], 1), f(r["new_s"], 1),
+             f(r["old_s"] / r["new_s"], 1), f"{r['max_rot_diff_deg']:.0e}", f(r["mean_rot_deg"])]
+            for r in load("results_bundle_adjust_scaling.json")["rows"]]
+    return block(("results_bundle_adjust_scaling.json",), table(
+        ["bag", "views", "calls", "replay's BA stage s", "scipy differences s", "per view s", "ratio",
+         "max rotation difference deg", "mean rot err deg"], rows))
+
+
+@renderer
+def distortion_twins() -> str:
+    """Per scene: the twins' relative-rotation differences per view pair and each capture's rotation errors."""
+    def errors(values: dict) -> str:
+        return " / ".join(f(v) for v in values.values()) or "none posed"
+
+    rows = [[r["seed"], r["probe"], f(r["D"][0], 3), " / ".join(f(d) for d in r["pair_difference_deg"]) or "–",
+             errors(r["distorted_rot_deg"]), errors(r["pinhole_rot_deg"])]
+            for r in load("results_distortion_twins.json")["rows"]]
+    return block(("results_distortion_twins.json",), table(
+        ["seed", "probe", "k1", "twins' difference per view pair deg", "distorted: rot err per view deg",
+         "pinhole: rot err per view deg"], rows))
 
 
 def pose_rows(rows: list[dict], first: bool = True) -> list[list[str]]:
@@ -595,9 +632,14 @@ def scene_depth_validity() -> str:
 
 # -- blocks that differ only by their results file ---------------------------------------------------------------
 
+for _name, _files in (("poses-replay-before-after", ("results_poses_replay_777482f.json", "results_poses_replay.json")),
+                      ("poses-expected-turns", ("results_poses_replay.json", "results_poses_expected_turns.json"))):
+    RENDERERS[_name] = functools.partial(poses_before_after, *_files)
+
 for _name, _table, _file in (("latency-replay", latency_table, "results_latency.json"),
                              ("latency-dds", latency_table, "results_latency_dds.json"),
                              ("latency-paths", latency_table, "results_latency_paths.json"),
+                             ("latency-turns-jacobian", latency_table, "results_latency_turns_jacobian.json"),
                              ("scene-session7", development_runs, "results_scene_session7.json"),
                              ("scene-session11", development_runs, "results_scene_session11.json")):
     RENDERERS[_name] = functools.partial(_table, _file)
