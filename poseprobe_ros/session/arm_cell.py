@@ -6,6 +6,8 @@ posed keyframes changes and when refinement ends, so it always describes the pub
 """
 from __future__ import annotations
 
+import hashlib
+import pickle
 import threading
 import time
 from typing import Any, Callable
@@ -34,6 +36,8 @@ class ArmCell:
         self.text = "off: no flange pose received"
         self.total_s = 0.0
         """Seconds spent calibrating in this session (every recalibration): what the arm cell adds to a run."""
+        self._inputs_key = b""
+        """Digest of the latest calibration's inputs: the same inputs give the same answer, so it is not redone."""
 
     def offer(self, msg: Any) -> None:
         """One geometry_msgs/PoseStamped T_base_flange; a bad one is counted and said, nothing else is lost."""
@@ -55,6 +59,7 @@ class ArmCell:
         with self._lock:
             self.track.clear()
             self.latest, self.text, self.total_s = None, "off: no flange pose received", 0.0
+            self._inputs_key = b""
 
     def views(self, pipeline) -> tuple[list[ArmView], str]:
         """The pipeline's views with their flange poses, and the base frame."""
@@ -70,18 +75,24 @@ class ArmCell:
         return out, frames[0] if frames else ""
 
     def update(self, pipeline) -> ArmCalibration | None:
-        """Calibrate on the pipeline's current views (None without flange poses); the status line follows."""
+        """Calibrate on the pipeline's current views (None without flange poses); the status line follows.
+
+        Inputs identical to the latest calibration's (refinement ended without moving a pose, say) return it."""
         with self._lock:
             if not len(self.track):
                 return None
         t0 = time.perf_counter()
         views, base_frame = self.views(pipeline)
-        calibration = calibrate_arm_cell(views, pipeline.pair_matches(), base_frame, self._config().arm,
-                                         metric_probe=pipeline.config.metric, scene_pairs=pipeline.scene_pair_matches())
+        args = (views, pipeline.pair_matches(), base_frame, self._config().arm)
+        kwargs = {"metric_probe": pipeline.config.metric, "scene_pairs": pipeline.scene_pair_matches()}
+        key = hashlib.sha256(pickle.dumps((args, kwargs), protocol=pickle.HIGHEST_PROTOCOL)).digest()
+        if self.latest is not None and key == self._inputs_key:
+            return self.latest
+        calibration = calibrate_arm_cell(*args, **kwargs, previous=self.latest)
         calibration.wall_s = time.perf_counter() - t0
         self.total_s += calibration.wall_s
         with self._lock:
-            self.latest = calibration
+            self.latest, self._inputs_key = calibration, key
             self.text = describe(calibration)
         return calibration
 

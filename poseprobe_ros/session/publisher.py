@@ -35,6 +35,9 @@ class OutputPublisher:
         self.last_mesh = 0.0
         self.last_pose_pub = 0.0
         self.mesh_dirty = False
+        self.arm_due = False
+        """The poses changed since the arm cell last calibrated: the worker recalibrates once no frame waits (a
+        calibration that the next queued keyframe would supersede at once is not worth its seconds)."""
 
     def poses(self, estimates: list, refined: bool) -> None:
         """Publish every keyframe pose that is new or moved, then the whole array if any did or one was withdrawn."""
@@ -44,10 +47,11 @@ class OutputPublisher:
         if changed or withdrawn:
             self.keyframe_poses()
             if not refined:  # a keyframe came or went: the arm cell recalibrates (refinement: after its last chunk)
-                self.arm_cell()
+                self.arm_due = True
 
     def arm_cell(self) -> None:
         """Recalibrate the arm cell on the current poses and publish its answer (nothing without flange poses)."""
+        self.arm_due = False
         calibration = self._arm.update(self._pipeline())
         keyframes = self._scheduler.keyframes
         if calibration is not None:  # the camera frame: the images' frame_id, as in the easy_handeye2 YAML
@@ -108,4 +112,4 @@ class OutputPublisher:
         if now - self.last_mesh >= cfg.mesh_period_s or last_step:
             self.mesh()
         if last_step:
-            self.arm_cell()
+            self.arm_due = True

@@ -1,7 +1,7 @@
 """The one thread that owns the pipeline (it is not thread-safe): commands, frames, renders, refinement.
 
-Order of work: a command, then a due frame, then a render request, then a refinement chunk; refinement
-yields (`should_stop`) to any of the others.
+Order of work: a command, then a due frame, then the arm cell's recalibration, then a render request, then a
+refinement chunk; refinement yields (`should_stop`) to any of the others.
 """
 from __future__ import annotations
 
@@ -70,6 +70,8 @@ class PipelineWorker:
                     self._commands.run(*payload)
                 elif kind == "frame":
                     self.add_keyframe(payload)
+                elif kind == "arm":
+                    self.publisher.arm_cell()
                 elif kind == "render":
                     self.publisher.render_at(*payload, reason="request")
                 elif kind == "refine":
@@ -92,6 +94,8 @@ class PipelineWorker:
                     return "command", command
                 if ready and self._scheduler.frames_due(bool(self._inputs.queue)):
                     return "frame", self._inputs.queue.popleft()
+                if ready and self.publisher.arm_due:
+                    return "arm", None
                 if ready and self._commands.render_request is not None and self._scheduler.keyframes:
                     return "render", self._commands.take_render()
                 if self._scheduler.wants_refinement(ready):
@@ -109,7 +113,7 @@ class PipelineWorker:
 
     def settled(self) -> bool:
         """Nothing waits and refinement has used its budget (under the lock)."""
-        return (not self._inputs.queue and not self._commands.pending() and not self.busy
+        return (not self._inputs.queue and not self._commands.pending() and not self.busy and not self.publisher.arm_due
                 and not self._scheduler.wants_refinement(self.pipeline is not None)
                 and self._board.state != SessionState.STARTING)
 

@@ -9,6 +9,7 @@ only evidence of where the probe is). 13 + 6n unknowns; scipy least_squares, Hub
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -16,7 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from ..init.geometric_refine import PairMatches
 from ..init.silhouette import Silhouette, tangency_residuals
-from ..optim.bundle_adjust import se3_exp_np, two_view_residuals
+from ..optim.bundle_adjust import FD_STEP, se3_exp_np, so3_log_np, two_view_residuals
 from ..init.visual_hull import HullView
 from .hand_eye import HandEyeStart, closed_form, motion_problem, scaled
 from .probe_centre import hull_centroid
@@ -145,12 +146,18 @@ def _consistent_subset(views: list[ArmView], fit: list[int], cfg: ArmCalibration
 
 
 class _Problem:
-    """Parameters: xi_X (6), xi_Z (6), log s (1), d_i (6 per fitted view)."""
+    """Parameters: xi_X (6), xi_Z (6), log s (1), d_i (6 per fitted view).
+
+    The residuals are blocks over the views' probe-frame poses P_k (matches and tangencies of a pair, the vision
+    prior of a view) followed by the arm and scale priors, which are linear in the parameters. The Jacobian
+    chains each block's finite differences in its own views' poses with the poses' in the parameters: about
+    two block evaluations per view and direction instead of one full evaluation per parameter."""
 
     def __init__(self, views, fit, start, pairs, scene_pairs, cfg, scale_prior):
         self.views, self.fit, self.start, self.cfg, self.scale_prior = views, fit, start, cfg, scale_prior
         col = {k: 13 + 6 * n for n, k in enumerate(fit)}
         self.col = col
+        self.n_params = 13 + 6 * len(fit)
         weighted = [(p, w) for p, w in [(p, 1.0) for p in pairs] + [(p, cfg.scene_weight) for p in scene_pairs]
                     if p.i in col and p.j in col and len(p.uv_i)]
         cap = max(30, cfg.max_residual_matches // max(len(weighted), 1))
@@ -160,6 +167,12 @@ class _Problem:
         self.sil_pairs = [(a, b) for n, a in enumerate(with_sil) for b in with_sil[n + 1:]]
         self.arm_w = np.r_[np.full(3, 1.0 / np.radians(cfg.arm_rot_sigma_deg)),
                            np.full(3, 1000.0 / cfg.arm_trans_sigma_mm)]
+        self.blocks = ([((p.i, p.j), partial(self._distance, p, w)) for p, w in self.pairs]
+                       + [((a, b), partial(self._tangency, a, b)) for a, b in self.sil_pairs]
+                       + [((k,), partial(self._vision_prior, k)) for k in fit])
+        self._of_view = {k: [n for n, (vs, _) in enumerate(self.blocks) if k in vs] for k in fit}
+        self._prior_jac = self._linear_prior_jacobian()
+        self._last = None
 
     def unpack(self, x):
         X = self.start.X @ se3_exp_np(x[0:6])
@@ -172,26 +185,78 @@ class _Problem:
         Zi = np.linalg.inv(Z)
         return {k: scaled(Zi @ T, 1.0 / s) for k, T in base.items()}
 
-    def residuals(self, x):
-        X, Z, s, base = self.unpack(x)
-        P = self.probe_poses(Z, s, base)
-        out = [two_view_residuals(P[p.i], self.views[p.i].K, p.uv_i, P[p.j], self.views[p.j].K, p.uv_j, w)
-               for p, w in self.pairs]
-        for a, b in self.sil_pairs:
-            f = 0.5 * (self.views[a].K[0, 0] + self.views[b].K[0, 0])
-            r = tangency_residuals(P[a], self.views[a].silhouette, P[b], self.views[b].silhouette, softness=1.0 / f)
-            out.append(self.cfg.silhouette_weight * f * np.nan_to_num(r, nan=0.0))
-        for k, c in self.col.items():
-            out.append(self.arm_w * x[c:c + 6])
-            out.append(self._vision_prior(P[k], self.views[k].T_probe_camera))
-        if self.scale_prior is not None:
-            out.append(np.array([np.log(s / self.scale_prior) / self.cfg.scale_sigma]))
-        return np.concatenate(out)
+    def poses_at(self, x) -> dict[int, np.ndarray]:
+        _, Z, s, base = self.unpack(x)
+        return self.probe_poses(Z, s, base)
 
-    def _vision_prior(self, P, B):
-        rot = Rotation.from_matrix(B[:3, :3].T @ P[:3, :3]).as_rotvec() / np.radians(self.cfg.vision_rot_sigma_deg)
+    def residuals(self, x):
+        P = self.poses_at(x)
+        parts = [fn(P) for _, fn in self.blocks]
+        self._last = (x.copy(), P, parts)  # the solver asks for the Jacobian where it last evaluated
+        return np.concatenate(parts + [self._linear_priors(x)])
+
+    def jacobian(self, x):
+        if self._last is None or not np.array_equal(self._last[0], x):
+            self.residuals(x)
+        _, P, r0 = self._last
+        start = np.cumsum([0] + [len(r) for r in r0])
+        J = np.zeros((start[-1] + len(self._prior_jac), self.n_params))
+        J[start[-1]:] = self._prior_jac
+        for k, dP in self._pose_jacobians(x, P).items():
+            d_block = {n: np.zeros((len(r0[n]), 6)) for n in self._of_view[k]}
+            for d in range(6):
+                step = np.zeros(6)
+                step[d] = FD_STEP
+                P1 = {**P, k: P[k] @ se3_exp_np(step)}
+                for n in self._of_view[k]:
+                    d_block[n][:, d] = (self.blocks[n][1](P1) - r0[n]) / FD_STEP
+            for n, D in d_block.items():
+                J[start[n]:start[n + 1]] += D @ dP
+        return J
+
+    def _pose_jacobians(self, x, P) -> dict[int, np.ndarray]:
+        """d(P_k's right se(3) increment) / dx, [6, n_params] per view, by forward differences of the poses."""
+        out = {k: np.zeros((6, self.n_params)) for k in self.fit}
+        h = FD_STEP * np.where(x >= 0, 1.0, -1.0) * np.maximum(1.0, np.abs(x))
+        for c in range(self.n_params):
+            x1 = x.copy()
+            x1[c] += h[c]
+            own = [k for k, c0 in self.col.items() if c0 <= c < c0 + 6]
+            P1 = self.poses_at(x1)
+            for k in (own if c >= 13 else self.fit):
+                D = np.linalg.solve(P[k], P1[k])  # I + hat(delta) for the small step
+                out[k][:, c] = np.r_[0.5 * (D[2, 1] - D[1, 2]), 0.5 * (D[0, 2] - D[2, 0]), 0.5 * (D[1, 0] - D[0, 1]),
+                                     D[:3, 3]] / (x1[c] - x[c])
+        return out
+
+    def _linear_priors(self, x):
+        out = [self.arm_w * x[c:c + 6] for c in self.col.values()]
+        if self.scale_prior is not None:
+            s = self.start.scale * float(np.exp(x[12]))
+            out.append(np.array([np.log(s / self.scale_prior) / self.cfg.scale_sigma]))
+        return np.concatenate(out) if out else np.zeros(0)
+
+    def _linear_prior_jacobian(self):
+        J = np.zeros((6 * len(self.col) + (self.scale_prior is not None), self.n_params))
+        for n, c in enumerate(self.col.values()):
+            J[6 * n:6 * n + 6, c:c + 6] = np.diag(self.arm_w)
+        if self.scale_prior is not None:
+            J[-1, 12] = 1.0 / self.cfg.scale_sigma
+        return J
+
+    def _distance(self, p: PairMatches, w: np.ndarray, P: dict[int, np.ndarray]) -> np.ndarray:
+        return two_view_residuals(P[p.i], self.views[p.i].K, p.uv_i, P[p.j], self.views[p.j].K, p.uv_j, w)
+
+    def _tangency(self, a: int, b: int, P: dict[int, np.ndarray]) -> np.ndarray:
+        f = 0.5 * (self.views[a].K[0, 0] + self.views[b].K[0, 0])
+        r = tangency_residuals(P[a], self.views[a].silhouette, P[b], self.views[b].silhouette, softness=1.0 / f)
+        return self.cfg.silhouette_weight * f * np.nan_to_num(r, nan=0.0)
+
+    def _vision_prior(self, k: int, P: dict[int, np.ndarray]) -> np.ndarray:
+        B = self.views[k].T_probe_camera
+        rot = so3_log_np(B[:3, :3].T @ P[k][:3, :3]) / np.radians(self.cfg.vision_rot_sigma_deg)
         dist = max(np.linalg.norm(B[:3, 3]), 1e-9)
-        return np.r_[rot, (P[:3, 3] - B[:3, 3]) / (self.cfg.vision_trans_sigma * dist)]
+        return np.r_[rot, (P[k][:3, 3] - B[:3, 3]) / (self.cfg.vision_trans_sigma * dist)]
 
 
 def _most_confident(pair: PairMatches, n: int) -> PairMatches:
@@ -210,7 +275,8 @@ def _pose_gap(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
 
 def calibrate_arm_cell(views: list[ArmView], pairs: list[PairMatches], base_frame: str,
                        config: ArmCalibrationConfig | None = None, metric_probe: bool = False,
-                       scene_pairs: list[PairMatches] | None = None) -> ArmCalibration:
+                       scene_pairs: list[PairMatches] | None = None,
+                       previous: ArmCalibration | None = None) -> ArmCalibration:
     """X, Z, s and every keyframe's T_base_camera from the keyframes' flange and vision poses and the probe matches.
 
     Args:
@@ -218,6 +284,8 @@ def calibrate_arm_cell(views: list[ArmView], pairs: list[PairMatches], base_fram
         pairs: the pose chain's probe matches between views (undistorted pixels).
         scene_pairs: its full-image matches between views, where computed.
         metric_probe: the vision poses are in metres already (probe_size given): s starts at 1 with a prior.
+        previous: the latest calibration of this cell; the refinement starts from its X, Z and s where they fit the
+            current data better than the closed form does (after a new keyframe or refinement they are near).
     """
     cfg = config or ArmCalibrationConfig()
     source: dict[int, str] = {}
@@ -230,9 +298,9 @@ def calibrate_arm_cell(views: list[ArmView], pairs: list[PairMatches], base_fram
     fit, start, why = _consistent_subset(views, fit, cfg, 1.0 if metric_probe else None, source)
     if start is None:
         return ArmCalibration(False, why, base_frame, source=source, n_views=len(fit))
-    problem = _Problem(views, fit, start, pairs, scene_pairs or [], cfg, 1.0 if metric_probe else None)
-    sol = least_squares(problem.residuals, np.zeros(13 + 6 * len(fit)), loss="huber", f_scale=cfg.huber_px,
-                        x_scale="jac", method="trf", max_nfev=cfg.max_nfev)
+    problem = _refinement(views, fit, start, pairs, scene_pairs or [], cfg, 1.0 if metric_probe else None, previous)
+    sol = least_squares(problem.residuals, np.zeros(problem.n_params), jac=problem.jacobian, loss="huber",
+                        f_scale=cfg.huber_px, x_scale="jac", method="trf", max_nfev=cfg.max_nfev)
     X, Z, s, base = problem.unpack(sol.x)
     sigma = _uncertainty(sol.jac, X)
     why = _underdetermined(sigma, cfg, metric_probe)
@@ -251,6 +319,23 @@ def calibrate_arm_cell(views: list[ArmView], pairs: list[PairMatches], base_fram
     return ArmCalibration(True, f"calibrated from {len(fit)} views", base_frame, X, Z, T_base_probe, centre_from,
                           s, base, source, len(fit), float(np.sqrt(np.mean([g[0] ** 2 for g in gaps]))),
                           float(1000.0 * np.sqrt(np.mean([g[1] ** 2 for g in gaps]))), reproj, *sigma, start)
+
+
+def _refinement(views, fit, start, pairs, scene_pairs, cfg, scale_prior, previous) -> _Problem:
+    """The joint problem around the closed-form start, or around the previous answer where its cost is lower."""
+    problem = _Problem(views, fit, start, pairs, scene_pairs, cfg, scale_prior)
+    if previous is None or not previous.ok or previous.X is None:
+        return problem
+    warm = _Problem(views, fit, HandEyeStart(previous.X, previous.Z, previous.scale), pairs, scene_pairs, cfg,
+                    scale_prior)
+    x0 = np.zeros(problem.n_params)
+    return warm if _huber_cost(warm.residuals(x0), cfg.huber_px) < _huber_cost(problem.residuals(x0), cfg.huber_px) \
+        else problem
+
+
+def _huber_cost(r: np.ndarray, f: float) -> float:
+    a = np.abs(r)
+    return float(np.sum(np.where(a <= f, 0.5 * a * a, f * a - 0.5 * f * f)))
 
 
 def _uncertainty(jac, X: np.ndarray) -> tuple[float, float, float]:

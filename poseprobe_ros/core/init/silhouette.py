@@ -47,8 +47,11 @@ def silhouette_outline(mask: np.ndarray, K: np.ndarray, border_px: int = 2) -> S
 
 
 def _plane_angles(T: np.ndarray, sil: Silhouette, b: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
-    n = np.cross(b, sil.rays @ T[:3, :3].T)
-    return np.arctan2(n @ u2, n @ u1)
+    """Angle about the baseline b of the plane through b and each outline ray (u1, u2: b's orthonormal complement).
+
+    The plane normal n = b x d has n.u1 = -d.u2 and n.u2 = d.u1, so no cross product per ray is needed."""
+    R = T[:3, :3]
+    return np.arctan2(sil.rays @ (R.T @ u1), -(sil.rays @ (R.T @ u2)))
 
 
 def _soft_extreme(theta: np.ndarray, cut: np.ndarray, softness: float, sign: float) -> tuple[float, bool]:
@@ -67,6 +70,11 @@ def _soft_extreme(theta: np.ndarray, cut: np.ndarray, softness: float, sign: flo
     return float(value), bool((w * cut).sum() > 0.5)
 
 
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of two 3-vectors (np.cross costs more in overhead than the optimiser's thousands of calls need)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def tangency_residuals(T_a: np.ndarray, sil_a: Silhouette, T_b: np.ndarray, sil_b: Silhouette,
                        max_range_deg: float = 150.0, softness: float = 0.0) -> np.ndarray:
     """[2] differences (radians, a minus b) of the lowest and the highest epipolar-plane angle touching
@@ -78,9 +86,9 @@ def tangency_residuals(T_a: np.ndarray, sil_a: Silhouette, T_b: np.ndarray, sil_
     if norm < 1e-12:
         return np.full(2, np.nan)
     b = base / norm
-    u1 = np.cross(b, [1.0, 0.0, 0.0] if abs(b[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u1 = _cross3(b, np.array([1.0, 0.0, 0.0] if abs(b[0]) < 0.9 else [0.0, 1.0, 0.0]))
     u1 /= np.linalg.norm(u1)
-    u2 = np.cross(b, u1)
+    u2 = _cross3(b, u1)
     ta = _plane_angles(T_a, sil_a, b, u1, u2)
     tb = _plane_angles(T_b, sil_b, b, u1, u2)
     ref = np.angle(np.exp(1j * ta).mean())  # unwrap both around view a's mean plane

@@ -27,11 +27,12 @@ from typing import Callable
 
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
 
 from ..init.geometric_refine import PairMatches
 from ..init.silhouette import Silhouette, tangency_residuals
 
-_FD_STEP = float(np.finfo(float).eps) ** 0.5  # scipy's relative step for 2-point differences
+FD_STEP = float(np.finfo(float).eps) ** 0.5  # scipy's relative step for 2-point differences
 
 
 @dataclass
@@ -122,6 +123,18 @@ def se3_exp_np(xi: np.ndarray) -> np.ndarray:
     T[:3, :3] = np.eye(3) + A * W + B * WW
     T[:3, 3] = (np.eye(3) + B * W + C * WW) @ rho
     return T
+
+
+def so3_log_np(R: np.ndarray) -> np.ndarray:
+    """Axis-angle vector of one rotation matrix in plain numpy (the residuals' small rotation gaps)."""
+    c = np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0)
+    v = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    th = float(np.arccos(c))
+    if th < 1e-6:
+        return v
+    if th > np.pi - 1e-3:  # near a half turn the skew part vanishes: the axis from R + I
+        return Rotation.from_matrix(R).as_rotvec()
+    return v * (th / np.sin(th))
 
 
 def _project(X: np.ndarray, T: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -230,7 +243,7 @@ class _Problem:
         _, T, r0 = self._last
         start = np.cumsum([0] + [len(r) for r in r0])
         J = np.zeros((start[-1], self.n_params))
-        h = _FD_STEP * np.where(x >= 0, 1.0, -1.0) * np.maximum(1.0, np.abs(x))
+        h = FD_STEP * np.where(x >= 0, 1.0, -1.0) * np.maximum(1.0, np.abs(x))
         for k, c0 in self.col.items():
             for c in range(c0, c0 + 6):
                 x1 = x.copy()

@@ -1,7 +1,7 @@
 """The joint refinement beats the closed form from noisy vision poses, and wrong or missing vision is handled."""
 import numpy as np
 from scipy.spatial.transform import Rotation
-from arm_scene import arm_scene, arm_views, matches, rigid
+from arm_scene import arm_scene, arm_views, matches, project, rigid
 
 from poseprobe_ros.core.arm import calibrate_arm_cell
 
@@ -66,3 +66,32 @@ def test_no_arm_pose_and_degenerate_motion_are_refusals_with_reasons():
     cal = calibrate_arm_cell(views, matches(scene), "base_link")
     assert not cal.ok and "at least 3" in cal.reason
     assert cal.source[1].startswith("no pose: image stamp outside")
+
+
+def test_the_chained_jacobian_matches_central_differences_of_the_residuals():
+    """The refinement's Jacobian (block differences in the views' poses, chained with the poses' in the
+    parameters) against plain central differences, matches, silhouettes and priors all present."""
+    from poseprobe_ros.core.arm.calibrate import ArmCalibrationConfig, _Problem
+    from poseprobe_ros.core.arm.hand_eye import closed_form
+    from poseprobe_ros.core.init.silhouette import silhouette_outline
+
+    scene = arm_scene(n_views=4)
+    views = arm_views(scene, vision_rot_deg=1.0, vision_trans_frac=0.02)
+    for k, v in enumerate(views):
+        uv = project(scene, k)
+        mask = np.zeros((360, 480), bool)
+        u0, v0 = np.clip(uv.min(0).astype(int), 0, None)
+        u1, v1 = uv.max(0).astype(int)
+        mask[v0:v1, u0:u1] = True  # the probe points' bounding box: an outline to be tangent to
+        v.silhouette = silhouette_outline(mask, v.K)
+    fit = list(range(len(views)))
+    start = closed_form([v.T_base_flange for v in views], [v.T_probe_camera for v in views], None)
+    problem = _Problem(views, fit, start, matches(scene), [], ArmCalibrationConfig(), 1.0)
+    x = np.random.default_rng(3).normal(0, 1e-3, problem.n_params)
+    J = problem.jacobian(x)
+    h = 1e-6
+    J_ref = np.stack([(problem.residuals(x + h * e) - problem.residuals(x - h * e)) / (2 * h)
+                      for e in np.eye(problem.n_params)], axis=1)
+    assert J.shape == J_ref.shape
+    err = np.abs(J - J_ref).max(axis=0) / (np.abs(J_ref).max(axis=0) + 1e-9)
+    assert err.max() < 1e-4, err.max()
