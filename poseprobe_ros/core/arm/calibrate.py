@@ -4,7 +4,9 @@ Every fitted keyframe's camera is T_base_camera_i = A_i exp(d_i) X (A_i the flan
 correction with a prior at the arm's stated accuracy); the probe frame is Z with s metres per unit.
 The residuals are the pose chain's own: the probe matches' two-way reprojection (pixels) and the
 silhouettes' epipolar tangency, plus a weak prior tying the probe frame to the vision poses (the
-only evidence of where the probe is). 13 + 6n unknowns; scipy least_squares, Huber loss.
+only evidence of where the probe is). 13 + 6n unknowns; scipy least_squares. The matches, tangencies and vision
+priors are robust (Huber); the arm's prior is not: a camera leaves its flange pose only as far as the arm's stated
+accuracy allows, however much wrong vision pulls.
 """
 from __future__ import annotations
 
@@ -44,6 +46,15 @@ class ArmCalibrationConfig:
     Jacobian): keyframes all at one distance from the probe cannot tell the scale from the camera's offset."""
     max_sigma_scale: float = 0.03
     """The same for the scale (relative); not checked when the probe size is given."""
+    max_arm_correction_sigma: float = 8.0
+    """Refused when a camera has to leave its flange pose by more than this many of the arm's sigmas to fit the
+    matches. On the bundled and development arm bags calibrations stayed within 1.5 sigma (a synthetic cell with
+    5 % wrong matches: 3, with 10 %: up to 9); a toy whose vision poses were 1-4 deg off needed 13-15 and gave X
+    14 deg wrong (BENCHMARKS.md, "Arm cell")."""
+    max_median_reprojection_px: float = 1.0
+    """Refused when, with the cameras on the arm, the median match is this far off (pixels, both views): the arm's
+    motion and vision disagree. The same bags: 0.14-0.18 px where the calibration held, 2.5 px on that toy. The
+    median, not the rms: a few wrong matches must not refuse a good calibration."""
     min_views: int = 3
     min_rotation_deg: float = 10.0
     """The largest flange rotation between keyframes must reach this."""
@@ -58,6 +69,7 @@ class ArmCalibrationConfig:
     """Matches kept in all (the most confident of each pair, shared out evenly): the cost of the numeric Jacobian
     grows with them, the hand-eye's 13 unknowns need far fewer."""
     huber_px: float = 1.5
+    """Residuals (in units of their sigma) beyond this count linearly, not squared; not the arm's prior."""
     silhouette_weight: float = 1.0
     max_nfev: int = 60
 
@@ -167,9 +179,10 @@ class _Problem:
         self.sil_pairs = [(a, b) for n, a in enumerate(with_sil) for b in with_sil[n + 1:]]
         self.arm_w = np.r_[np.full(3, 1.0 / np.radians(cfg.arm_rot_sigma_deg)),
                            np.full(3, 1000.0 / cfg.arm_trans_sigma_mm)]
-        self.blocks = ([((p.i, p.j), partial(self._distance, p, w)) for p, w in self.pairs]
-                       + [((a, b), partial(self._tangency, a, b)) for a, b in self.sil_pairs]
-                       + [((k,), partial(self._vision_prior, k)) for k in fit])
+        robust = [((p.i, p.j), partial(self._distance, p, w)) for p, w in self.pairs]
+        robust += [((a, b), partial(self._tangency, a, b)) for a, b in self.sil_pairs]
+        robust += [((k,), partial(self._vision_prior, k)) for k in fit]
+        self.blocks = [(vs, partial(self._robustly, fn)) for vs, fn in robust]
         self._of_view = {k: [n for n, (vs, _) in enumerate(self.blocks) if k in vs] for k in fit}
         self._prior_jac = self._linear_prior_jacobian()
         self._last = None
@@ -244,6 +257,9 @@ class _Problem:
             J[-1, 12] = 1.0 / self.cfg.scale_sigma
         return J
 
+    def _robustly(self, block, P: dict[int, np.ndarray]) -> np.ndarray:
+        return _robust(block(P), self.cfg.huber_px)
+
     def _distance(self, p: PairMatches, w: np.ndarray, P: dict[int, np.ndarray]) -> np.ndarray:
         return two_view_residuals(P[p.i], self.views[p.i].K, p.uv_i, P[p.j], self.views[p.j].K, p.uv_j, w)
 
@@ -299,9 +315,18 @@ def calibrate_arm_cell(views: list[ArmView], pairs: list[PairMatches], base_fram
     if start is None:
         return ArmCalibration(False, why, base_frame, source=source, n_views=len(fit))
     problem = _refinement(views, fit, start, pairs, scene_pairs or [], cfg, 1.0 if metric_probe else None, previous)
-    sol = least_squares(problem.residuals, np.zeros(problem.n_params), jac=problem.jacobian, loss="huber",
-                        f_scale=cfg.huber_px, x_scale="jac", method="trf", max_nfev=cfg.max_nfev)
+    sol = least_squares(problem.residuals, np.zeros(problem.n_params), jac=problem.jacobian, x_scale="jac",
+                        method="trf", max_nfev=cfg.max_nfev)
     X, Z, s, base = problem.unpack(sol.x)
+    P = problem.probe_poses(Z, s, base)
+    px = [two_view_residuals(P[p.i], views[p.i].K, p.uv_i, P[p.j], views[p.j].K, p.uv_j, np.ones(len(p.uv_i)))
+          for p, _ in problem.pairs]
+    reproj = float(np.sqrt(np.mean(np.concatenate(px) ** 2))) if px else float("nan")
+    per_match = np.concatenate([np.linalg.norm(r.reshape(-1, 2), axis=1) for r in px]) if px else np.zeros(0)
+    why = _disagreement_with_arm(problem, sol.x, float(np.median(per_match)) if len(per_match) else 0.0)
+    if why:
+        return ArmCalibration(False, why, base_frame, source=source, n_views=len(fit), start=start,
+                              reprojection_px=reproj)
     sigma = _uncertainty(sol.jac, X)
     why = _underdetermined(sigma, cfg, metric_probe)
     if why:
@@ -311,10 +336,6 @@ def calibrate_arm_cell(views: list[ArmView], pairs: list[PairMatches], base_fram
             base[k] = v.T_base_flange @ X
         source.setdefault(k, "arm+vision")
     gaps = [_pose_gap(Z @ scaled(views[k].T_probe_camera, s), base[k]) for k in fit]
-    P = problem.probe_poses(Z, s, {k: base[k] for k in fit})
-    px = [two_view_residuals(P[p.i], views[p.i].K, p.uv_i, P[p.j], views[p.j].K, p.uv_j, np.ones(len(p.uv_i)))
-          for p, _ in problem.pairs]
-    reproj = float(np.sqrt(np.mean(np.concatenate(px) ** 2))) if px else float("nan")
     T_base_probe, centre_from = _centred_probe(views, base, Z, s)
     return ArmCalibration(True, f"calibrated from {len(fit)} views", base_frame, X, Z, T_base_probe, centre_from,
                           s, base, source, len(fit), float(np.sqrt(np.mean([g[0] ** 2 for g in gaps]))),
@@ -329,13 +350,34 @@ def _refinement(views, fit, start, pairs, scene_pairs, cfg, scale_prior, previou
     warm = _Problem(views, fit, HandEyeStart(previous.X, previous.Z, previous.scale), pairs, scene_pairs, cfg,
                     scale_prior)
     x0 = np.zeros(problem.n_params)
-    return warm if _huber_cost(warm.residuals(x0), cfg.huber_px) < _huber_cost(problem.residuals(x0), cfg.huber_px) \
-        else problem
+    return warm if np.sum(warm.residuals(x0) ** 2) < np.sum(problem.residuals(x0) ** 2) else problem
 
 
-def _huber_cost(r: np.ndarray, f: float) -> float:
+def _robust(r: np.ndarray, f: float) -> np.ndarray:
+    """Residuals whose squares are twice Huber's cost at scale f (r itself within f): the robust loss applied to
+    chosen blocks only, since scipy's `loss` would soften the arm's prior too."""
     a = np.abs(r)
-    return float(np.sum(np.where(a <= f, 0.5 * a * a, f * a - 0.5 * f * f)))
+    return np.where(a <= f, r, np.sign(r) * np.sqrt(np.maximum(2.0 * f * a - f * f, 0.0)))
+
+
+def _disagreement_with_arm(problem: _Problem, x: np.ndarray, median_px: float) -> str:
+    """Why the fit cannot be trusted ('' when it can): the cameras had to leave their flange poses beyond the arm's
+    stated accuracy, or, on the arm, they leave the matches far off. Either way the images and the arm disagree."""
+    cfg = problem.cfg
+    d = x[13:].reshape(-1, 6)
+    rot = np.degrees(np.linalg.norm(d[:, :3], axis=1))
+    mm = 1000.0 * np.linalg.norm(d[:, 3:], axis=1)
+    worst = float(max(np.max(rot) / cfg.arm_rot_sigma_deg, np.max(mm) / cfg.arm_trans_sigma_mm)) if len(d) else 0.0
+    if worst > cfg.max_arm_correction_sigma:
+        return (f"the images and the arm's poses disagree: to fit the matches the cameras had to leave their flange "
+                f"poses by up to {np.max(rot):.2f} deg / {np.max(mm):.1f} mm (the arm's stated accuracy: "
+                f"{cfg.arm_rot_sigma_deg:g} deg / {cfg.arm_trans_sigma_mm:g} mm); check the flange stamps, that the "
+                f"probe did not move, and the views' confidence")
+    if median_px > cfg.max_median_reprojection_px:
+        return (f"the arm's motion and vision disagree: with the cameras on the arm the median match is "
+                f"{median_px:.1f} px off (> {cfg.max_median_reprojection_px:g}), so some vision pose is wrong; add "
+                f"keyframes with more probe texture in view, or check the views' confidence")
+    return ""
 
 
 def _uncertainty(jac, X: np.ndarray) -> tuple[float, float, float]:

@@ -53,6 +53,43 @@ def test_a_view_vision_refused_gets_the_arms_pose():
     assert _gap(cal.T_base_camera[3], scene.cameras[3])[1] < 3.0
 
 
+def test_images_the_arm_cannot_explain_are_refused_not_calibrated():
+    """Matches and vision poses from cameras 2 deg off the ones the flanges carry: each view passes the per-view
+    disagreement check, but the joint fit meets the matches only by moving the cameras 40 sigma off the arm."""
+    from arm_scene import ArmScene
+
+    scene = arm_scene(n_views=5)
+    rng = np.random.default_rng(7)
+    tilted = [C @ rigid(np.radians(2.0) * (v / np.linalg.norm(v)), [0, 0, 0])
+              for C, v in zip(scene.cameras, rng.normal(0, 1, (5, 3)))]
+    seen = ArmScene(scene.X, scene.Z, scene.scale, tilted, scene.flanges, scene.points_probe)
+    cal = calibrate_arm_cell(arm_views(seen, vision_rot_deg=0.0, vision_trans_frac=0.0), matches(seen), "base_link")
+    assert not cal.ok and "the images and the arm's poses disagree" in cal.reason, cal.reason
+    assert not any(s.startswith("arm only: vision pose disagrees") for s in cal.source.values())  # not per view
+
+
+def test_some_wrong_matches_do_not_refuse_but_matches_unlike_the_arm_do():
+    """One in twenty of every pair's matches shuffled: the median holds and the calibration stands (Huber's pull
+    of the wrong matches costs accuracy: X about 1 deg off here, 0.15 deg without them).
+    Every match shuffled: no camera placement on the arm meets them, and the fit is refused."""
+    scene = arm_scene(n_views=4)
+    views = arm_views(scene, vision_rot_deg=0.3, vision_trans_frac=0.01)
+    good = matches(scene)
+    rng = np.random.default_rng(4)
+
+    def shuffled(p, share=1.0):
+        order = np.arange(len(p.uv_j))
+        wrong = rng.choice(len(order), int(share * len(order)), replace=False)
+        order[wrong] = rng.permutation(order[wrong])
+        return type(p)(p.i, p.j, p.uv_i, p.uv_j[order], p.confidence)
+
+    cal = calibrate_arm_cell(views, [shuffled(p, 0.05) for p in good], "base_link")
+    assert cal.ok, cal.reason
+    assert _gap(cal.X, scene.X)[0] < 1.5 and _gap(cal.X, scene.X)[1] < 15.0, _gap(cal.X, scene.X)
+    cal = calibrate_arm_cell(views, [shuffled(p) for p in good], "base_link")
+    assert not cal.ok and "disagree" in cal.reason, cal.reason
+
+
 def test_an_orbit_at_one_distance_is_refused_as_undetermined():
     scene = arm_scene(n_views=4, distances=[0.5] * 4)
     cal = calibrate_arm_cell(arm_views(scene, vision_rot_deg=1.0, vision_trans_frac=0.02), matches(scene), "base_link")
