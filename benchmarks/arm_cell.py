@@ -189,7 +189,7 @@ def run_replay(bag: Path, out: Path, reuse: bool) -> float | None:
 def package_scores(out: Path, truth: dict, scale: float | None) -> dict:
     """The package's answers in OUT scored against the truth (no alignment)."""
     metrics = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").is_file() else {}
-    arm = metrics.get("arm_cell", {})
+    arm = metrics.get("arm_cell", {}) if metrics else {"ok": False, "reason": f"replay wrote no results: {_last_line(out)}"}
     he_path = out / "hand_eye.json"
     he = json.loads(he_path.read_text()) if he_path.is_file() else {}
     X = np.array(he["T_flange_camera"]) if he.get("T_flange_camera") is not None else None
@@ -205,6 +205,13 @@ def package_scores(out: Path, truth: dict, scale: float | None) -> dict:
     for key in ("n_views", "residual_rot_deg", "residual_trans_mm", "reprojection_px", "probe_centre_from"):
         row[key] = he.get(key)
     return row
+
+
+def _last_line(out: Path) -> str:
+    """The replay's last log line (its error when it wrote no results folder)."""
+    log = out.with_suffix(".log")
+    lines = [line for line in log.read_text().splitlines() if line.strip()] if log.is_file() else []
+    return lines[-1] if lines else "no log"
 
 
 def score_bag(bag: Path, out: Path, seconds: float | None) -> dict:

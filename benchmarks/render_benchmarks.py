@@ -334,18 +334,10 @@ def trust_heldback() -> str:
     return trust_report.report(RESULTS / "results_trust_heldback.json")
 
 
-@renderer
-def arm_cell_bags() -> str:
+def arm_cell_table(name: str) -> str:
     import arm_cell  # its imports are heavy (OpenCV, the package): only where a block needs it
 
-    return block(("results_arm_cell.json",), arm_cell.markdown_table(load("results_arm_cell.json")))
-
-
-@renderer
-def arm_cell_sweep() -> str:
-    import arm_cell
-
-    return block(("results_arm_cell_sweep.json",), arm_cell.markdown_table(load("results_arm_cell_sweep.json")))
+    return block((name,), arm_cell.markdown_table(load(name)))
 
 
 def latency_table(name: str) -> str:
@@ -636,7 +628,11 @@ for _name, _files in (("poses-replay-before-after", ("results_poses_replay_77748
                       ("poses-expected-turns", ("results_poses_replay.json", "results_poses_expected_turns.json"))):
     RENDERERS[_name] = functools.partial(poses_before_after, *_files)
 
-for _name, _table, _file in (("latency-replay", latency_table, "results_latency.json"),
+for _name, _table, _file in (("arm-cell-bags", arm_cell_table, "results_arm_cell.json"),
+                             ("arm-cell-speed", arm_cell_table, "results_arm_cell_speed.json"),
+                             ("arm-cell-7ea655b", arm_cell_table, "results_arm_cell_7ea655b.json"),
+                             ("arm-cell-sweep", arm_cell_table, "results_arm_cell_sweep.json"),
+                             ("latency-replay", latency_table, "results_latency.json"),
                              ("latency-dds", latency_table, "results_latency_dds.json"),
                              ("latency-paths", latency_table, "results_latency_paths.json"),
                              ("latency-turns-jacobian", latency_table, "results_latency_turns_jacobian.json"),
