@@ -629,6 +629,7 @@ for _name, _files in (("poses-replay-before-after", ("results_poses_replay_77748
     RENDERERS[_name] = functools.partial(poses_before_after, *_files)
 
 for _name, _table, _file in (("arm-cell-bags", arm_cell_table, "results_arm_cell.json"),
+                             ("arm-cell-unseen", arm_cell_table, "results_arm_cell_unseen.json"),
                              ("arm-cell-speed", arm_cell_table, "results_arm_cell_speed.json"),
                              ("arm-cell-7ea655b", arm_cell_table, "results_arm_cell_7ea655b.json"),
                              ("arm-cell-sweep", arm_cell_table, "results_arm_cell_sweep.json"),
