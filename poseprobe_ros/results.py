@@ -63,11 +63,15 @@ def _jsonable(obj):
 
 
 def metrics_dict(estimates, stage_times: dict[str, float], config=None, ground_truth: GroundTruth | None = None,
-                 extra: dict | None = None) -> dict:
-    """The metrics.json content: per-view registration, inliers, confidence; pose errors under both
-    alignments when ground truth exists; stage wall times; the config."""
+                 extra: dict | None = None, evidence: list[dict | None] | None = None) -> dict:
+    """The metrics.json content: per-view registration, inliers, confidence (and, given `evidence`, what the
+    confidence came from: a confidently wrong view is diagnosed from it); pose errors under both alignments when
+    ground truth exists; stage wall times; the config."""
     views = [{"stamp": e.stamp.to_tum(), "registered": bool(e.registered), "reason": e.reason,
               "n_inliers": int(e.n_inliers), "confidence": float(e.confidence)} for e in estimates]
+    if evidence is not None:
+        for view, why in zip(views, evidence):
+            view["trust"] = why
     out = {"n_views": len(views), "n_registered": sum(v["registered"] for v in views), "views": views,
            "stage_times_s": {k: float(v) for k, v in stage_times.items()}}
     if ground_truth is not None and ground_truth.T_world_camera:
@@ -106,5 +110,7 @@ def write_results(out_dir, pipeline, ground_truth: GroundTruth | None = None, ex
     write_mesh_ply(paths["mesh"], verts, faces)
     extra = dict(extra or {})
     extra.setdefault("probe_half_extents", pipeline.half_extents)
-    write_metrics(paths["metrics"], metrics_dict(estimates, pipeline.stage_times(), pipeline.config, ground_truth, extra))
+    evidence = pipeline.trust_evidence() if hasattr(pipeline, "trust_evidence") else None
+    write_metrics(paths["metrics"], metrics_dict(estimates, pipeline.stage_times(), pipeline.config, ground_truth, extra,
+                                                 evidence))
     return paths

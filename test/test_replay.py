@@ -44,6 +44,8 @@ def test_results_folder_complete_with_exact_stamps(replayed):
     assert all(len(line.split()) == 8 for line in lines)
     metrics = json.loads((replayed / "metrics.json").read_text())
     assert metrics["n_registered"] == len(stamps)
+    for view in metrics["views"]:  # what each confidence came from, for diagnosing a confidently wrong view
+        assert view["trust"]["views"] == len(stamps) and 0.97 <= view["trust"]["hull_coverage"] <= 1.0, view
     assert metrics["pose_errors"]["n_evaluated"] == len(stamps)  # ground truth reached the evaluation
     assert metrics["session"]["refine_steps"] == 2
     assert set(metrics["latency_s"]["first_pose"]) == set(stamps)

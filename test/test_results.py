@@ -39,10 +39,14 @@ def test_poses_tum_exact_stamps_and_round_trip(tmp_path):
 def test_metrics_json_with_ground_truth(tmp_path):
     est = _estimates()
     gt = GroundTruth(T_world_camera={e.stamp: e.T_probe_camera for e in est if e.registered})
-    m = metrics_dict(est, {"first_poses": 1.5}, config={"seed": 0}, ground_truth=gt)
+    evidence = [{"views": 3, "hull_coverage": np.float64(0.99), "support": np.int64(120), "conflicts": []}] * 2 + [None]
+    evidence += evidence[:1]
+    m = metrics_dict(est, {"first_poses": 1.5}, config={"seed": 0}, ground_truth=gt, evidence=evidence)
     write_metrics(tmp_path / "metrics.json", m)
     data = json.loads((tmp_path / "metrics.json").read_text())
     assert data["n_registered"] == 3 and data["views"][2]["reason"] == "probe not visible"
+    assert data["views"][0]["trust"] == {"views": 3, "hull_coverage": 0.99, "support": 120, "conflicts": []}
+    assert data["views"][2]["trust"] is None
     pe = data["pose_errors"]
     assert pe["umeyama"]["mean_rot_deg"] < 1e-6 and pe["pair_anchored"]["mean_trans_x100"] < 1e-6
     assert pe["missing"] == [est[2].stamp.to_tum()]
