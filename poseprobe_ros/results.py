@@ -110,7 +110,6 @@ def write_results(out_dir, pipeline, ground_truth: GroundTruth | None = None, ex
     write_mesh_ply(paths["mesh"], verts, faces)
     extra = dict(extra or {})
     extra.setdefault("probe_half_extents", pipeline.half_extents)
-    evidence = pipeline.trust_evidence() if hasattr(pipeline, "trust_evidence") else None
     write_metrics(paths["metrics"], metrics_dict(estimates, pipeline.stage_times(), pipeline.config, ground_truth, extra,
-                                                 evidence))
+                                                 pipeline.trust_evidence()))
     return paths

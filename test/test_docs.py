@@ -56,6 +56,9 @@ class _Pipeline:
     def stage_times(self):
         return {"mask_align": 0.1}
 
+    def trust_evidence(self):
+        return [None] * len(self.estimates())
+
 
 def test_bag_format_names_every_capture_topic():
     names = _code_names(BAG_FORMAT.read_text())

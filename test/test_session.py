@@ -87,6 +87,9 @@ class ScriptedPipeline:
     def stage_times(self):
         return {}
 
+    def trust_evidence(self):
+        return [None] * len(self.estimates())
+
     def probe_mesh(self, resolution=None):
         return np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0]]), np.array([[0, 1, 2]])
 

@@ -247,6 +247,9 @@ class FakePipeline:
     def stage_times(self):
         return {"init": 1.0}
 
+    def trust_evidence(self):
+        return [None] * len(self._estimates)
+
     def probe_mesh(self, resolution=None):
         return np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0]]), np.array([[0, 1, 2]])
 

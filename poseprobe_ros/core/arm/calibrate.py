@@ -323,7 +323,7 @@ def calibrate_arm_cell(views: list[ArmView], pairs: list[PairMatches], base_fram
           for p, _ in problem.pairs]
     reproj = float(np.sqrt(np.mean(np.concatenate(px) ** 2))) if px else float("nan")
     per_match = np.concatenate([np.linalg.norm(r.reshape(-1, 2), axis=1) for r in px]) if px else np.zeros(0)
-    why = _disagreement_with_arm(problem, sol.x, float(np.median(per_match)) if len(per_match) else 0.0)
+    why = _fit_contradicts_arm(problem, sol.x, float(np.median(per_match)) if len(per_match) else 0.0)
     if why:
         return ArmCalibration(False, why, base_frame, source=source, n_views=len(fit), start=start,
                               reprojection_px=reproj)
@@ -360,7 +360,7 @@ def _robust(r: np.ndarray, f: float) -> np.ndarray:
     return np.where(a <= f, r, np.sign(r) * np.sqrt(np.maximum(2.0 * f * a - f * f, 0.0)))
 
 
-def _disagreement_with_arm(problem: _Problem, x: np.ndarray, median_px: float) -> str:
+def _fit_contradicts_arm(problem: _Problem, x: np.ndarray, median_px: float) -> str:
     """Why the fit cannot be trusted ('' when it can): the cameras had to leave their flange poses beyond the arm's
     stated accuracy, or, on the arm, they leave the matches far off. Either way the images and the arm disagree."""
     cfg = problem.cfg
