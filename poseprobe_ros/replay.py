@@ -163,15 +163,17 @@ def replay(bag_path: str | os.PathLike, out_dir: str | os.PathLike, options: Rep
             status = session.status()
             if status.state == SessionState.ERROR.value:
                 raise PoseProbeError(f"estimation failed: {status.last_error}")
+            if status.registered > 0 and options.scene_budget_s > 0:  # the node's ~/train_scene: the same scene
+                session.request_train_scene().result()                 # worker, function and metrics
+            if status.registered > 0 or status.keyframes > 0:  # a refusal is an answer: every view's reason is saved
+                ground_truth = read_capture_bag(bag_path, topics).ground_truth  # only now, only for evaluation
+                session.request_save(out, ground_truth=ground_truth).result()
+                if damage is not None:
+                    _add_damage_section(out, damage, topics)
             if status.registered == 0:
                 why = status.last_rejection or status.last_problem or "no frame passed keyframe selection"
-                raise RegistrationError(f"{bag_path}: no keyframe could be registered ({why})")
-            if options.scene_budget_s > 0:  # the node's ~/train_scene: the same scene worker, function and metrics
-                session.request_train_scene().result()
-            ground_truth = read_capture_bag(bag_path, topics).ground_truth  # only now, only for evaluation
-            session.request_save(out, ground_truth=ground_truth).result()
-            if damage is not None:
-                _add_damage_section(out, damage, topics)
+                saved = f"; every view's reason is in {out / 'metrics.json'}" if status.keyframes > 0 else ""
+                raise RegistrationError(f"{bag_path}: no keyframe could be registered ({why}){saved}")
         finally:
             session.stop(60.0)
     return out

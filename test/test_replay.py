@@ -124,6 +124,29 @@ def test_wrong_encoding_names_topic_stamp_and_expectation(tmp_path):
     assert "/camera/image_raw" in line and first in line and "yuv422" in line and "expected" in line
 
 
+def test_refused_capture_saves_every_reason_and_exits_nonzero(tmp_path):
+    """Two views cannot vouch for each other: both are held back, and the results folder still says why per view."""
+    two = tmp_path / "two_views.mcap"
+    stamps = [f.stamp for f in read_capture_bag(BAG).frames[:2]]
+    with BagWriter(two) as writer:
+        for m in iter_decoded_messages(BAG, topics={"/camera/image_raw", "/probe/mask", "/camera/camera_info"}):
+            from msg_conventions.fields import to_plain
+
+            plain = to_plain(m.message)
+            stamp = Stamp(plain["header"]["stamp"]["sec"], plain["header"]["stamp"]["nanosec"])
+            if m.topic == "/camera/camera_info" or stamp in stamps:
+                writer.write(m.topic, m.msgtype, plain, m.log_time_ns)
+    out = tmp_path / "o"
+    done = run_replay(str(two), "--out", str(out), "--max-refine-steps", "2", "--render-scale", "0.25", "--no-progress")
+    assert done.returncode != 0 and len(done.stderr.strip().splitlines()) == 1, done.stderr
+    assert "no keyframe could be registered" in done.stderr and "metrics.json" in done.stderr
+    views = json.loads((out / "metrics.json").read_text())["views"]
+    assert len(views) == 2 and not any(v["registered"] for v in views)
+    assert all(v["reason"] for v in views)
+    assert any("cannot vouch" in v["reason"] for v in views), [v["reason"] for v in views]
+    assert (out / "poses_tum.txt").read_text().strip() == ""
+
+
 def test_scene_stage_fills_renders_and_metrics(tmp_path):
     """--scene-budget-s: the scene model trains on the estimated poses (the opt-ins on: joint training with the
     learned object branch, probe depth prior); renders/ and metrics.json carry it."""
