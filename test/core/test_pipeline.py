@@ -93,3 +93,21 @@ def test_config_validation():
     with pytest.raises(ConfigError):
         PipelineConfig(probe_size=(0.1, -1.0, 0.2))
     assert np.allclose(PipelineConfig(probe_size=0.2).initial_half_extents(), [0.1, 0.1, 0.1])
+
+
+def test_full_image_matches_are_judged_by_the_probe(run):
+    """The final adjustment records how much the full-image matches raised the probe's own residuals (below the
+    limit on this bag); where they raise them past trust.max_scene_pull, no view of it is trusted, with the reason."""
+    pipeline = run.pipeline
+    posed = [k for k, e in enumerate(pipeline.trust_evidence()) if e is not None]  # another test adds a bad view
+    pulls = {pipeline.trust_evidence()[k]["scene_pull"] for k in posed}
+    assert len(posed) == 3 and len(pulls) == 1 and 1.0 <= pulls.pop() < pipeline.config.trust.max_scene_pull
+    limit = pipeline.config.trust.max_scene_pull
+    try:
+        pipeline.config.trust.max_scene_pull = 1.0  # as if the matches had pulled the poses off the probe
+        held = [pipeline.retry_unregistered()[k] for k in posed]
+        assert not any(e.registered for e in held)
+        assert all("raise the probe's own residuals" in e.reason for e in held), [e.reason for e in held]
+    finally:
+        pipeline.config.trust.max_scene_pull = limit
+        assert all(pipeline.retry_unregistered()[k].registered for k in posed)

@@ -335,6 +335,40 @@ def bundle_adjust(poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray], pairs
     return _result(T, Ks, pairs[:n], new_keep[:n], res_px[:n])
 
 
+def probe_evidence_cost(poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray], pairs: list[PairMatches],
+                        silhouettes: dict[int, Silhouette] | None, config: BundleAdjustConfig | None = None) -> float:
+    """How badly poses explain the probe's own evidence: the sum of min(r^2, outlier_px^2) over the probe matches'
+    two-view residuals and the silhouettes' epipolar tangency (pixels), so a wrong match counts at most
+    outlier_px and the cuboid's shape does not enter."""
+    cfg = config or BundleAdjustConfig()
+    parts = [two_view_residuals(poses[p.i], Ks[p.i], p.uv_i, poses[p.j], Ks[p.j], p.uv_j, np.ones(len(p.uv_i)))
+             for p in pairs if p.i in poses and p.j in poses and len(p.uv_i)]
+    views = [k for k in sorted(poses) if (silhouettes or {}).get(k) is not None]
+    for n, a in enumerate(views):
+        for b in views[n + 1:]:
+            f = 0.5 * (Ks[a][0, 0] + Ks[b][0, 0])
+            r = tangency_residuals(poses[a], silhouettes[a], poses[b], silhouettes[b], softness=1.0 / f)
+            parts.append(cfg.silhouette_weight * f * np.nan_to_num(r, nan=0.0))
+    r = np.concatenate(parts) if parts else np.zeros(0)
+    return float(np.minimum(r * r, cfg.outlier_px ** 2).sum())
+
+
+def adjust_with_scene_pull(poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray], pairs: list[PairMatches],
+                           scene_pairs: list[PairMatches], silhouettes: dict[int, Silhouette] | None,
+                           probe_radius: float, config: BundleAdjustConfig | None = None) -> tuple[BundleAdjustResult, float]:
+    """The adjustment with the full-image matches, and the factor by which they raise the probe's own evidence
+    (probe_evidence_cost) over the adjustment without them.
+
+    Near 1 when the two agree, or when the full-image matches only settle the rotation/translation ambiguity a
+    small probe's matches leave; well above it when they contradict the probe: matches on a repeated texture agree
+    with each other and with a wrong pose."""
+    cfg = config or BundleAdjustConfig()
+    alone = bundle_adjust(poses, Ks, pairs, probe_radius, cfg, silhouettes=silhouettes)
+    joint = bundle_adjust(poses, Ks, pairs, probe_radius, cfg, scene_pairs=scene_pairs, silhouettes=silhouettes)
+    cost = probe_evidence_cost(alone.poses, Ks, pairs, silhouettes, cfg)
+    return joint, probe_evidence_cost(joint.poses, Ks, pairs, silhouettes, cfg) / max(cost, 1e-9)
+
+
 def _pair_errors(T, Ks, pairs) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Per match: the larger of the two reprojection distances of its triangulated point (pixels),
     and whether it triangulates in front of both cameras."""

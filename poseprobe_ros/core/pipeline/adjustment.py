@@ -8,7 +8,7 @@ from scipy.spatial import cKDTree
 from ..config import PipelineConfig
 from ..init.registration import lift_pixels
 from ..init.silhouette import worst_tangency_deg
-from ..optim.bundle_adjust import bundle_adjust
+from ..optim.bundle_adjust import adjust_with_scene_pull, bundle_adjust
 from .matches import MatchCache
 from .shape import ProbeShape
 from .timing import StageTimer
@@ -49,10 +49,14 @@ class PoseAdjuster:
         if with_scene or not self.config.bundle_adjust.scene_matches:
             self._adjusted_views = frozenset(reg)
         scene = self._matches.scene_pairs(reg) if with_scene else []
+        cfg, pairs = self.config.bundle_adjust, self._views.pair_matches()
         with self._timer.stage("bundle_adjust"):
             outlines = {k: self._views[k].silhouette for k in reg} if silhouettes else None
-            res = bundle_adjust(poses, Ks, self._views.pair_matches(), self._shape.radius, self.config.bundle_adjust,
-                                scene_pairs=scene, silhouettes=outlines)
+            if scene and silhouettes:
+                res, pull = adjust_with_scene_pull(poses, Ks, pairs, scene, outlines, self._shape.radius, cfg)
+                self._trust.note_scene_pull(reg, pull)
+            else:
+                res = bundle_adjust(poses, Ks, pairs, self._shape.radius, cfg, scene_pairs=scene, silhouettes=outlines)
             self._views.set_poses({k: res.poses[k] for k in reg})
             self._structure = res.points
 
@@ -61,7 +65,7 @@ class PoseAdjuster:
         restored) when, adjusted, it still disagrees with the posed views: its matches were wrong as a set."""
         view = self._views[index]
         saved = {k: self._views[k].estimate.T_probe_camera.copy() for k in self._views.registered() if k != index}
-        state = (self._structure, self._adjusted_views)
+        state = (self._structure, self._adjusted_views, self._trust.scene_pull)
         view.estimate = estimate
         self._shape.drop_refiner()
         check = view.silhouette is not None and bool(saved)
@@ -76,7 +80,7 @@ class PoseAdjuster:
         why = self._disagreement(index, list(saved))
         if why:
             self._views.set_poses(saved)
-            self._structure, self._adjusted_views = state
+            self._structure, self._adjusted_views, self._trust.scene_pull = state
             view.matches, view.by_scene = {}, False
             view.estimate = ViewEstimate(view.frame.stamp, False, None,
                                          f"view {view.frame.stamp}: {why} ({estimate.reason})",

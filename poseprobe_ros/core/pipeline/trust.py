@@ -27,6 +27,9 @@ class ViewTrust:
         self._shape = shape
         self._trust: dict[int, tuple[float, str]] = {}  # registered view -> (confidence, why)
         self._evidence: dict[int, dict] = {}  # registered view -> what its confidence came from
+        self.scene_pull: tuple[frozenset[int], float] | None = None
+        """(views, factor) of the last adjustment with the full-image matches: how much they raised the probe's
+        own evidence (None: none yet)."""
 
     def hull_coverages(self, indices: list[int]) -> list[float]:
         """Per view, the share of its mask the visual hull of the views `indices` covers."""
@@ -36,6 +39,10 @@ class ViewTrust:
         cfg = self.config.trust
         return hull_coverages(views, box, cfg.hull_resolution, cfg.hull_tolerance_px)
 
+    def note_scene_pull(self, views: list[int], pull: float) -> None:
+        """Records how much the full-image matches raised the probe's evidence in an adjustment of these views."""
+        self.scene_pull = (frozenset(views), float(pull))
+
     def assess(self) -> None:
         """Confidence of every registered view from the visual hull of the set, the probe and full-image matches
         that agree with the current poses, and whether the full-image matches' own essential matrix agrees."""
@@ -44,6 +51,11 @@ class ViewTrust:
         poses = self._views.poses(reg)
         support = self._probe_support(reg, poses)
         conflicts = self._scene_conflicts(reg, poses, support)
+        pulled, pull = self.scene_pull or (frozenset(), None)
+        if pull is not None and pull > cfg.max_scene_pull:
+            for k in pulled & set(reg):
+                conflicts[k].append(f"the full-image matches raise the probe's own residuals {pull:.2f}x "
+                                    f"(> {cfg.max_scene_pull:g}x): the two disagree about the poses")
         # a contradiction undermines both views; the others are trusted only if enough of them remain consistent
         clean = [k for k in reg if not conflicts[k]]
         coverage = min(self.hull_coverages(clean)) if len(clean) >= 2 else 0.0
@@ -59,7 +71,8 @@ class ViewTrust:
                 why = f"{len(clean)} consistent views, hull coverage {coverage:.3f}, {support[k]} matches agree"
             self._trust[k] = (conf, why)
             self._evidence[k] = {"views": len(clean), "hull_coverage": round(coverage, 4), "support": support[k],
-                                 "conflicts": conflicts[k]}
+                                 "conflicts": conflicts[k],
+                                 "scene_pull": round(pull, 3) if pull is not None and k in pulled else None}
 
     def _probe_support(self, reg: list[int], poses: dict[int, np.ndarray]) -> dict[int, int]:
         """Per view, the stored probe matches that agree epipolarly with its pose and its partner's."""

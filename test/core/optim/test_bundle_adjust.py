@@ -8,6 +8,7 @@ from scipy.optimize._numdiff import approx_derivative
 
 from poseprobe_ros.core.geometry.se3 import rotation_angle_deg, se3_exp
 from poseprobe_ros.core.init.geometric_refine import PairMatches
+from poseprobe_ros.core.init.trust import TrustConfig
 from poseprobe_ros.core.init.silhouette import silhouette_outline
 from poseprobe_ros.core.optim import bundle_adjust as ba
 from poseprobe_ros.core.optim.bundle_adjust import BundleAdjustConfig, bundle_adjust
@@ -202,3 +203,45 @@ def test_a_jacobian_costs_a_fixed_number_of_evaluations_per_pair(views, monkeypa
     approx_derivative(prob.residuals, x, method="2-point", f0=f0)
     assert per_view <= 12 * len(prob.pairs)
     assert len(calls) == 6 * (views - 1) * len(prob.pairs)
+
+
+def _scene_of_wrong_pose(rng, gt, deg):
+    """Full-image matches that agree exactly with each other and with poses whose views 1 and 2 are turned by
+    `deg` about the vertical: a repeated texture matched one period off."""
+    wrong = {k: (T if k == 0 else T @ se3_exp(np.r_[0.0, np.radians(deg), 0.0, 0.0, 0.0, 0.0]))
+             for k, T in gt.items()}
+    _, scene = _scene(rng, noise_px=0.1, n=600)
+    out = []
+    for p in scene:  # re-project view i's points through the wrong poses into view j
+        X, _ = ba.triangulate_midpoints(gt[p.i], K, p.uv_i, gt[p.j], K, p.uv_j)
+        out.append(PairMatches(p.i, p.j, _project(X, wrong[p.i])[0], _project(X, wrong[p.j])[0], p.confidence))
+    return out
+
+
+def test_full_image_matches_that_contradict_the_probe_pull_its_evidence():
+    """Matches consistent with poses 4 deg off win the joint adjustment and raise the probe's own evidence past the
+    trust limit (the views are then not trusted); unbiased ones stay below it."""
+    rng = np.random.default_rng(11)
+    gt, pairs = _scene(rng, noise_px=0.2)
+    Ks, outlines = {k: K for k in gt}, {k: _outline(gt[k]) for k in gt}
+    start = _perturbed(gt, rng, 1.0)
+    limit = TrustConfig().max_scene_pull
+    _, fair = _scene(rng, noise_px=0.2)
+    res, pull = ba.adjust_with_scene_pull(start, Ks, pairs, fair, outlines, float(np.linalg.norm(HALF)))
+    assert pull <= limit and max(_rel_errors(res.poses, gt)) < 0.6
+    wrong = _scene_of_wrong_pose(rng, gt, 4.0)
+    res, pull = ba.adjust_with_scene_pull(start, Ks, pairs, wrong, outlines, float(np.linalg.norm(HALF)))
+    assert max(_rel_errors(res.poses, gt)) > 2.0  # the wrong matches win the joint adjustment...
+    assert pull > limit  # ...and it shows in the probe's own residuals
+
+
+def test_probe_evidence_cost_is_lowest_near_the_truth():
+    rng = np.random.default_rng(12)
+    gt, pairs = _scene(rng, noise_px=0.2)
+    Ks, outlines = {k: K for k in gt}, {k: _outline(gt[k]) for k in gt}
+    at_truth = ba.probe_evidence_cost(gt, Ks, pairs, outlines)
+    assert at_truth < 0.5 * ba.probe_evidence_cost(_perturbed(gt, rng, 1.0), Ks, pairs, outlines)
+    # a wrong match counts at most outlier_px^2 per residual
+    bad = [PairMatches(p.i, p.j, p.uv_i, p.uv_j + 500.0, p.confidence) for p in pairs]
+    n = 4 * sum(len(p.uv_i) for p in pairs)
+    assert ba.probe_evidence_cost(gt, Ks, bad, None) <= n * BundleAdjustConfig().outlier_px ** 2 + 1e-6
