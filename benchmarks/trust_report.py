@@ -42,6 +42,29 @@ def report(path: Path) -> str:
     return "\n".join(lines)
 
 
+def compare(before_path: Path, after_path: Path) -> str:
+    """The summary rows of two runs on the same seeds, then every scene whose reported verdicts differ."""
+    before, after = json.loads(before_path.read_text()), json.loads(after_path.read_text())
+    rows = ["| run | commit | views | right | wrong | refused | alone | mean error of right (deg) |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for name, d in ((before_path.name, before), (after_path.name, after)):
+        s = d["summary"]
+        rows.append(f"| `{name}` | {d.get('commit', '?')} | {s['views']} | {s['right']} | {s['wrong']} | "
+                    f"{s['refused']} | {s.get('alone', 0)} | {s['mean_rot_deg_right']} |")
+    old = {sc["seed"]: sc for sc in before["scenes"]}
+    changed = ["", "| seed | probe | before | after | why (after, first view) |", "| --- | --- | --- | --- | --- |"]
+    for sc in after["scenes"]:
+        b = old.get(sc["seed"])
+        if b is None or [v["verdict"] for v in b["views"]] == [v["verdict"] for v in sc["views"]]:
+            continue
+        why = sc["views"][0]["reason"].split("; candidate:")[0][:140]
+        changed.append(f"| {sc['seed']} | {sc['probe']} | {'; '.join(view_cell(v) for v in b['views'])} | "
+                       f"{'; '.join(view_cell(v) for v in sc['views'])} | {why} |")
+    if len(changed) == 3:
+        changed = ["", "No scene's verdicts changed."]
+    return "\n".join(rows + changed)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("results", nargs="+", type=Path)

@@ -111,3 +111,26 @@ def test_full_image_matches_are_judged_by_the_probe(run):
     finally:
         pipeline.config.trust.max_scene_pull = limit
         assert all(pipeline.retry_unregistered()[k].registered for k in posed)
+
+
+def test_a_view_taken_back_gets_the_full_image_matches_hypothesis(capture, monkeypatch):
+    """When the probe-based pose of a view is taken back (here: forced, once), its full-image matches give a second
+    hypothesis, checked the same way; the reason keeps what the first one was refused for."""
+    from poseprobe_ros.core.pipeline.adjustment import PoseAdjuster
+
+    real = PoseAdjuster._disagreement
+    refused_once = []
+
+    def first_probe_pose_refused(self, index, others):
+        if index == 2 and not refused_once:
+            refused_once.append(index)
+            return "refused for the test"
+        return real(self, index, others)
+
+    monkeypatch.setattr(PoseAdjuster, "_disagreement", first_probe_pose_refused)
+    run = estimate_capture(capture.frames, PipelineConfig(), max_steps=0)
+    view = run.pipeline.candidate_estimates()[2]
+    assert refused_once == [2] and view.registered, view.reason
+    assert view.reason.startswith("registered by full-image matches") and "refused for the test" in view.reason
+    ev = evaluate_poses([(e.stamp, e.T_probe_camera) for e in run.pipeline.candidate_estimates()], capture.ground_truth)
+    assert ev.by_alignment["umeyama"].rot_deg[view.stamp.to_tum()] < ROT_BOUND_DEG

@@ -41,13 +41,13 @@ class TrustConfig:
     min_closing_matches: int = 100
     """A contradiction from fewer matches than this is overruled by a third view with at least this many
     full-image matches agreeing with each of the two (repeated textures fit wrong essential matrices)."""
-    max_scene_pull: float = 1.25
+    max_scene_pull: float = 1.5
     """The full-image matches may raise the probe's own evidence (its matches' and silhouettes' residuals) by at most
     this factor in the adjustment with them (optim/bundle_adjust.py, adjust_with_scene_pull); beyond it the two
-    disagree about the poses and no view of the adjustment is trusted. On the trust development seeds: right
-    captures 1.02-1.11 (the bundled box, which the full-image matches move 2.5 deg towards the truth: 1.105), a
-    gingham table matched one period off 3.3, a toy whose views the two sources put 10-22 deg apart 1.55
-    (BENCHMARKS.md, Trust)."""
+    disagree about the poses and no view of the adjustment is trusted. Measured on the bundled bags and trust
+    development seeds: right captures 1.00-1.11, and 1.42 where a view was posed from the full-image matches;
+    wrong ones 1.55 (a toy the two sources put 10-22 deg apart), 1.70, 2.84 and 3.3 (a gingham table matched one
+    period off). The margin is thin on both sides (BENCHMARKS.md, Trust)."""
     scene_registration: bool = True
     """A view with too few probe matches for PnP is posed from full-image matches (table and background), its
     baseline scaled by the probe, and then checked like any other."""

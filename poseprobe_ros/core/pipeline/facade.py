@@ -1,6 +1,7 @@
 """PoseProbePipeline: the one object the session and the benchmarks drive; it wires the pipeline's parts together."""
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Callable
 
 import numpy as np
@@ -89,13 +90,24 @@ class PoseProbePipeline:
     def _try_register(self, index: int) -> ViewEstimate:
         """The view's registration, or why it failed; a registered view goes through the incremental adjustment
         (which may take it back) before this returns."""
+        view = self._views[index]
         try:
             estimate = self._registrar.register(index)
         except RegistrationError as exc:
-            return ViewEstimate(self._views[index].frame.stamp, False, None, str(exc), 0, 0.0)
-        if estimate.registered:
-            self._adjuster.adjust_with(index, estimate)
-        return estimate
+            return ViewEstimate(view.frame.stamp, False, None, str(exc), 0, 0.0)
+        by_probe = not view.by_scene
+        self._adjuster.adjust_with(index, estimate)
+        if view.estimate.registered or not by_probe or not self._views.registered():
+            return view.estimate
+        # the probe's matches gave a pose the silhouettes refuse (a probe whose faces look alike, a wrong turn): the
+        # full-image matches are an independent second hypothesis, checked the same way
+        first = view.estimate
+        try:
+            second = self._registrar.register_by_scene(index, first.reason)
+        except RegistrationError as exc:
+            return replace(first, reason=f"{exc}")
+        self._adjuster.adjust_with(index, second)
+        return view.estimate
 
     def view_geometry(self) -> list[tuple[np.ndarray, Silhouette | None, np.ndarray]]:
         """(undistorted K, probe silhouette, undistorted mask) per view, in add order: the arm cell fits the same

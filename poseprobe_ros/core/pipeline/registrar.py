@@ -49,6 +49,12 @@ class ViewRegistrar:
             return self._register_first(index)
         return self._register_by_probe(index, posed)
 
+    def register_by_scene(self, index: int, why: str) -> ViewEstimate:
+        """The view's second hypothesis after its probe-based pose was taken back (`why`): the full-image matches'."""
+        posed = [k for k in self._views.registered() if k != index]
+        why = why.removeprefix(f"view {self._views[index].frame.stamp}: ")
+        return self._register_by_scene(index, posed, {k: self._matches.probe(k, index) for k in posed}, why)
+
     def _register_first(self, index: int) -> ViewEstimate:
         view = self._views[index]
         with self._timer.stage("mask_align"):
