@@ -334,6 +334,16 @@ def trust_heldback() -> str:
     return trust_report.report(RESULTS / "results_trust_heldback.json")
 
 
+@renderer
+def trust_dev_change() -> str:
+    return trust_report.compare(RESULTS / "results_trust_dev_994300f.json", RESULTS / "results_trust_dev.json")
+
+
+@renderer
+def trust_heldback_change() -> str:
+    return trust_report.compare(RESULTS / "results_trust_heldback_994300f.json", RESULTS / "results_trust_heldback.json")
+
+
 def arm_cell_table(name: str) -> str:
     import arm_cell  # its imports are heavy (OpenCV, the package): only where a block needs it
 

@@ -45,9 +45,9 @@ class TrustConfig:
     """The full-image matches may raise the probe's own evidence (its matches' and silhouettes' residuals) by at most
     this factor in the adjustment with them (optim/bundle_adjust.py, adjust_with_scene_pull); beyond it the two
     disagree about the poses and no view of the adjustment is trusted. Measured on the bundled bags and trust
-    development seeds: right captures 1.00-1.11, and 1.42 where a view was posed from the full-image matches;
-    wrong ones 1.55 (a toy the two sources put 10-22 deg apart), 1.70, 2.84 and 3.3 (a gingham table matched one
-    period off). The margin is thin on both sides (BENCHMARKS.md, Trust)."""
+    development seeds (3 or more views): right captures 1.00-1.42, wrong ones 1.03-1.28 (not caught) and 2.5-3.3
+    (a gingham table matched one period off): it catches gross contradictions only. Plain probes' few matches make
+    it unstable: two right held-back captures measured 6.4 and 11.3 and were refused (BENCHMARKS.md, Trust)."""
     scene_registration: bool = True
     """A view with too few probe matches for PnP is posed from full-image matches (table and background), its
     baseline scaled by the probe, and then checked like any other."""
