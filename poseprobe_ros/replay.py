@@ -165,7 +165,7 @@ def replay(bag_path: str | os.PathLike, out_dir: str | os.PathLike, options: Rep
                 raise PoseProbeError(f"estimation failed: {status.last_error}")
             if status.registered > 0 and options.scene_budget_s > 0:  # the node's ~/train_scene: the same scene
                 session.request_train_scene().result()                 # worker, function and metrics
-            if status.registered > 0 or status.keyframes > 0:  # a refusal is an answer: every view's reason is saved
+            if status.keyframes > 0:  # a refusal is an answer too: every view's reason is saved
                 ground_truth = read_capture_bag(bag_path, topics).ground_truth  # only now, only for evaluation
                 session.request_save(out, ground_truth=ground_truth).result()
                 if damage is not None:

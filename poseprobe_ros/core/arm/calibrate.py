@@ -18,8 +18,8 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from ..init.geometric_refine import PairMatches
-from ..init.silhouette import Silhouette, tangency_residuals
-from ..optim.bundle_adjust import FD_STEP, se3_exp_np, so3_log_np, two_view_residuals
+from ..init.silhouette import Silhouette
+from ..optim.bundle_adjust import FD_STEP, se3_exp_np, so3_log_np, tangency_px, two_view_residuals
 from ..init.visual_hull import HullView
 from .hand_eye import HandEyeStart, closed_form, motion_problem, scaled
 from .probe_centre import hull_centroid
@@ -264,9 +264,8 @@ class _Problem:
         return two_view_residuals(P[p.i], self.views[p.i].K, p.uv_i, P[p.j], self.views[p.j].K, p.uv_j, w)
 
     def _tangency(self, a: int, b: int, P: dict[int, np.ndarray]) -> np.ndarray:
-        f = 0.5 * (self.views[a].K[0, 0] + self.views[b].K[0, 0])
-        r = tangency_residuals(P[a], self.views[a].silhouette, P[b], self.views[b].silhouette, softness=1.0 / f)
-        return self.cfg.silhouette_weight * f * np.nan_to_num(r, nan=0.0)
+        va, vb = self.views[a], self.views[b]
+        return tangency_px(P[a], va.K, va.silhouette, P[b], vb.K, vb.silhouette, self.cfg.silhouette_weight)
 
     def _vision_prior(self, k: int, P: dict[int, np.ndarray]) -> np.ndarray:
         B = self.views[k].T_probe_camera

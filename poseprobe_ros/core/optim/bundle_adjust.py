@@ -175,6 +175,14 @@ def triangulate_midpoints(T_i: np.ndarray, K_i: np.ndarray, uv_i: np.ndarray, T_
     return 0.5 * (X_i + X_j), ok
 
 
+def tangency_px(T_a: np.ndarray, K_a: np.ndarray, sil_a: Silhouette, T_b: np.ndarray, K_b: np.ndarray,
+                sil_b: Silhouette, weight: float = 1.0) -> np.ndarray:
+    """The silhouettes' epipolar tangency residuals of a pair in pixels (weight x f x angle; 0 where undefined)."""
+    f = 0.5 * (K_a[0, 0] + K_b[0, 0])
+    r = tangency_residuals(T_a, sil_a, T_b, sil_b, softness=1.0 / f)  # smooth extremes: one pixel's angle
+    return weight * f * np.nan_to_num(r, nan=0.0)
+
+
 def two_view_residuals(T_i: np.ndarray, K_i: np.ndarray, uv_i: np.ndarray, T_j: np.ndarray, K_j: np.ndarray,
                        uv_j: np.ndarray, w: np.ndarray) -> np.ndarray:
     """D(x, y) of eq:geo-dis as residuals: each match's triangulated point reprojected into both views,
@@ -258,9 +266,7 @@ class _Problem:
         return two_view_residuals(T[i], self.Ks[i], kp.uv_i, T[j], self.Ks[j], kp.uv_j, kp.w)
 
     def _tangency(self, a: int, b: int, sa: Silhouette, sb: Silhouette, T: dict[int, np.ndarray]) -> np.ndarray:
-        f = 0.5 * (self.Ks[a][0, 0] + self.Ks[b][0, 0])
-        r = tangency_residuals(T[a], sa, T[b], sb, softness=1.0 / f)  # smooth extremes: one pixel's angle
-        return self.cfg.silhouette_weight * f * np.nan_to_num(r, nan=0.0)
+        return tangency_px(T[a], self.Ks[a], sa, T[b], self.Ks[b], sb, self.cfg.silhouette_weight)
 
     def _scale_prior(self, T: dict[int, np.ndarray]) -> np.ndarray:
         baseline = np.linalg.norm(T[self.scale_view][:3, 3] - T[self.gauge][:3, 3])
@@ -344,11 +350,8 @@ def probe_evidence_cost(poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray],
     parts = [two_view_residuals(poses[p.i], Ks[p.i], p.uv_i, poses[p.j], Ks[p.j], p.uv_j, np.ones(len(p.uv_i)))
              for p in pairs if p.i in poses and p.j in poses and len(p.uv_i)]
     views = [k for k in sorted(poses) if (silhouettes or {}).get(k) is not None]
-    for n, a in enumerate(views):
-        for b in views[n + 1:]:
-            f = 0.5 * (Ks[a][0, 0] + Ks[b][0, 0])
-            r = tangency_residuals(poses[a], silhouettes[a], poses[b], silhouettes[b], softness=1.0 / f)
-            parts.append(cfg.silhouette_weight * f * np.nan_to_num(r, nan=0.0))
+    parts += [tangency_px(poses[a], Ks[a], silhouettes[a], poses[b], Ks[b], silhouettes[b], cfg.silhouette_weight)
+              for n, a in enumerate(views) for b in views[n + 1:]]
     r = np.concatenate(parts) if parts else np.zeros(0)
     return float(np.minimum(r * r, cfg.outlier_px ** 2).sum())
 
