@@ -22,13 +22,3 @@ def test_dtu_scan37_3view_within_target():
     assert ev.by_alignment["umeyama"].mean_rot_deg < 1.0
     assert ev.by_alignment["umeyama"].mean_trans_x100 < 3.0
     assert ev.by_alignment["pair_anchored"].mean_rot_deg < 1.0
-    # every pair's full-image matches agree with the poses: they close a loop, and outvote the probe's own
-    # evidence even where the pull were past its limit (as if it were a plain probe's few matches)
-    pipeline = run.pipeline
-    assert all(e["scene_loop"] for e in pipeline.trust_evidence())
-    limit = pipeline.config.trust.max_scene_pull
-    pipeline.config.trust.max_scene_pull = 0.9 * min(e["scene_pull"] for e in pipeline.trust_evidence())
-    try:
-        assert all(e.registered for e in pipeline.retry_unregistered())
-    finally:
-        pipeline.config.trust.max_scene_pull = limit

@@ -44,16 +44,10 @@ class TrustConfig:
     max_scene_pull: float = 1.5
     """The full-image matches may raise the probe's own evidence (its matches' and silhouettes' residuals) by at most
     this factor in the adjustment with them (optim/bundle_adjust.py, adjust_with_scene_pull); beyond it the two
-    disagree about the poses and no view of the adjustment is trusted, unless the full-image matches close loops
-    (min_loop_matches). Measured on the bundled bags and trust development seeds (3 or more views): right
-    captures 1.00-1.42, wrong ones 1.03-1.28 (not caught) and 2.5-3.3 (a gingham table matched one period off):
-    it catches gross contradictions only (BENCHMARKS.md, Trust)."""
-    min_loop_matches: int = 20
-    """Full-image matches of a pair that must agree with the poses for the pair to count in a loop. When every view
-    of an adjustment lies on a loop of such pairs, each pose is confirmed by two independent sets of full-image
-    matches, and a pull past max_scene_pull is their correction of a weak probe rather than a contradiction.
-    Measured on plain-probe development seeds: the probe-only poses 3-17 deg off, the joint ones 0.1-1.3 deg,
-    pulls 2.9-10.2; the contradictions caught (a gingham table, the bundled can's 6 views) had no loop."""
+    disagree about the poses and no view of the adjustment is trusted. Measured on the bundled bags and trust
+    development seeds (3 or more views): right captures 1.00-1.42, wrong ones 1.03-1.28 (not caught) and 2.5-3.3
+    (a gingham table matched one period off): it catches gross contradictions only. Plain probes' few matches make
+    it unstable: two right held-back captures measured 6.4 and 11.3 and were refused (BENCHMARKS.md, Trust)."""
     scene_registration: bool = True
     """A view with too few probe matches for PnP is posed from full-image matches (table and background), its
     baseline scaled by the probe, and then checked like any other."""
@@ -84,24 +78,3 @@ def scene_agreement(T_a: np.ndarray, K_a: np.ndarray, T_b: np.ndarray, K_b: np.n
     fits = essential_inliers(matches.uv_a, K_a, matches.uv_b, K_b)
     agree = sampson_px(T_a, K_a, T_b, K_b, matches.uv_a, matches.uv_b) < config.epipolar_px
     return int((fits & agree).sum()), int(fits.sum())
-
-
-def views_on_loops(pairs: list[frozenset]) -> set[int]:
-    """The views that lie on a cycle of the graph whose edges are `pairs`: a view with an edge that is not a
-    bridge (its ends stay connected without it)."""
-    on_loop: set[int] = set()
-    for edge in pairs:
-        a, b = tuple(edge)
-        rest = [e for e in pairs if e != edge]
-        reached, frontier = {a}, [a]
-        while frontier:
-            v = frontier.pop()
-            for e in rest:
-                if v in e:
-                    (w,) = e - {v}
-                    if w not in reached:
-                        reached.add(w)
-                        frontier.append(w)
-        if b in reached:
-            on_loop |= {a, b}
-    return on_loop

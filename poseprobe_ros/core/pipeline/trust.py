@@ -10,7 +10,7 @@ import numpy as np
 
 from ..config import PipelineConfig
 from ..geometry.epipolar import sampson_px
-from ..init.trust import scene_agreement, view_confidence, views_on_loops
+from ..init.trust import scene_agreement, view_confidence
 from ..init.visual_hull import HullView, hull_coverages
 from .matches import MatchCache
 from .shape import ProbeShape
@@ -50,14 +50,12 @@ class ViewTrust:
         cfg = self.config.trust
         poses = self._views.poses(reg)
         support = self._probe_support(reg, poses)
-        conflicts, pair_agree = self._scene_conflicts(reg, poses, support)
+        conflicts = self._scene_conflicts(reg, poses, support)
         pulled, pull = self.scene_pull or (frozenset(), None)
-        looped = views_on_loops([pair for pair, n in pair_agree.items() if n >= cfg.min_loop_matches])
-        if pull is not None and pull > cfg.max_scene_pull and not pulled <= looped:
+        if pull is not None and pull > cfg.max_scene_pull:
             for k in pulled & set(reg):
                 conflicts[k].append(f"the full-image matches raise the probe's own residuals {pull:.2f}x "
-                                    f"(> {cfg.max_scene_pull:g}x) and close no loop of views that would confirm them: the two "
-                                    f"disagree about the poses")
+                                    f"(> {cfg.max_scene_pull:g}x): the two disagree about the poses")
         # a contradiction undermines both views; the others are trusted only if enough of them remain consistent
         clean = [k for k in reg if not conflicts[k]]
         coverage = min(self.hull_coverages(clean)) if len(clean) >= 2 else 0.0
@@ -74,8 +72,7 @@ class ViewTrust:
             self._trust[k] = (conf, why)
             self._evidence[k] = {"views": len(clean), "hull_coverage": round(coverage, 4), "support": support[k],
                                  "conflicts": conflicts[k],
-                                 "scene_pull": round(pull, 3) if pull is not None and k in pulled else None,
-                                 "scene_loop": k in looped}
+                                 "scene_pull": round(pull, 3) if pull is not None and k in pulled else None}
 
     def _probe_support(self, reg: list[int], poses: dict[int, np.ndarray]) -> dict[int, int]:
         """Per view, the stored probe matches that agree epipolarly with its pose and its partner's."""
@@ -89,10 +86,9 @@ class ViewTrust:
         return support
 
     def _scene_conflicts(self, reg: list[int], poses: dict[int, np.ndarray],
-                         support: dict[int, int]) -> tuple[dict[int, list[str]], dict[frozenset, int]]:
+                         support: dict[int, int]) -> dict[int, list[str]]:
         """Adds each pair's agreeing full-image matches to `support`; returns per view the contradictions that
-        stand (its full-image matches' essential matrix disagrees with the poses and no third view closes them),
-        and per pair the full-image matches that agree with the poses."""
+        stand: its full-image matches' essential matrix disagrees with the poses and no third view closes them."""
         cfg = self.config.trust
         conflicts: dict[int, list[str]] = {k: [] for k in reg}
         pair_agree: dict[frozenset, int] = {}
@@ -116,7 +112,7 @@ class ViewTrust:
                 continue
             for k in (a, b):
                 conflicts[k].append(f"views {a}-{b}: {agree} of {n_essential} full-image matches agree")
-        return conflicts, pair_agree
+        return conflicts
 
     def reported(self, index: int) -> ViewEstimate:
         """The view's estimate as reported: a registered pose below accept_confidence is held back (registered

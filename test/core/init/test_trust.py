@@ -6,7 +6,7 @@ from poseprobe_ros.core.geometry.camera import project
 from poseprobe_ros.synth.views import look_at
 from poseprobe_ros.core.init.matching import Matches
 from poseprobe_ros.core.init.registration import PosedView, scene_relative_candidate
-from poseprobe_ros.core.init.trust import TrustConfig, scene_agreement, view_confidence, views_on_loops
+from poseprobe_ros.core.init.trust import TrustConfig, scene_agreement, view_confidence
 
 K = np.array([[450.0, 0, 240], [0, 450.0, 180], [0, 0, 1]])
 
@@ -52,13 +52,3 @@ def test_full_image_matches_expose_a_wrong_pose():
     wrong[:3, :3] = wrong[:3, :3] @ np.array([[0, -1.0, 0], [1, 0, 0], [0, 0, 1]])  # a quarter turn
     agree, fits = scene_agreement(T_a, K, wrong, K, m, TrustConfig())
     assert agree < 0.1 * fits
-
-
-def test_views_on_loops_are_those_with_an_edge_that_is_not_a_bridge():
-    """A triangle's views are on a loop; a chain's are not; a view hanging off a loop by one edge is not."""
-    pairs = lambda *ab: [frozenset(p) for p in ab]  # noqa: E731
-    assert views_on_loops(pairs((0, 1), (1, 2), (0, 2))) == {0, 1, 2}
-    assert views_on_loops(pairs((0, 1), (1, 2))) == set()
-    assert views_on_loops(pairs((0, 1), (1, 2), (0, 2), (2, 3))) == {0, 1, 2}
-    assert views_on_loops(pairs((0, 1), (1, 2), (2, 3), (3, 0), (4, 5))) == {0, 1, 2, 3}
-    assert views_on_loops([]) == set()
