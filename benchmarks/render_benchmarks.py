@@ -344,6 +344,20 @@ def trust_heldback_change() -> str:
     return trust_report.compare(RESULTS / "results_trust_heldback_994300f.json", RESULTS / "results_trust_heldback.json")
 
 
+@renderer
+def trust_heldback2() -> str:
+    return trust_report.report(RESULTS / "results_trust_heldback2.json")
+
+
+@renderer
+def trust_loop_overrule() -> str:
+    """The loop overrule of the pull (04ec074, taken back): both held-back sets, before and with it."""
+    return "\n\n".join([
+        trust_report.compare(RESULTS / "results_trust_heldback.json", RESULTS / "results_trust_heldback_04ec074.json"),
+        trust_report.compare(RESULTS / "results_trust_heldback2.json", RESULTS / "results_trust_heldback2_04ec074.json"),
+        trust_report.report(RESULTS / "results_trust_plain_04ec074.json")])
+
+
 def arm_cell_table(name: str) -> str:
     import arm_cell  # its imports are heavy (OpenCV, the package): only where a block needs it
 
