@@ -1,6 +1,7 @@
 """Matches under in-plane rotation: for each view pair of fresh synthetic captures, LightGlue's matches at each
 quarter turn of image b, how many of them are right (ground-truth Sampson distance < 2 px), how many agree with one
-fundamental matrix (the search's score, `fundamental_support`), and the turn the matcher's search picks.
+fundamental matrix (the search's score, `fundamental_support`), and the turn the matcher's search picks, with and
+without its coarse pass (`MatcherConfig.coarse_keypoints`) and the time of each.
 
 Usage:
     .venv/bin/python benchmarks/rotated_matching.py [--kinds box can toy] [--seeds 101 102 103] [--wide-seeds 1000 ...]
@@ -79,15 +80,24 @@ def run_views(name: str, views, matchers: dict[str, Matcher]) -> list[dict]:
             m = matcher.match(*args, quarter_turns=(k,))
             per_turn[str(k)] = {"matches": len(m), "right": count_right(m, cam_a, T_a, cam_b, T_b),
                                 "support": fundamental_support(m.uv_a, m.uv_b, matcher.config.epipolar_px)}
-        t0 = time.perf_counter()
-        picked = matcher.match(*args).quarter_turns
-        search_s = time.perf_counter() - t0  # features cached by then: the search's matching and scoring
+        # the search as configured and without its coarse pass (every turn short of accept_support matched in
+        # full), in alternating order; features are cached by then: the times are matching and scoring only
+        coarse = matcher.config.coarse_keypoints
+        searches = {}
+        for n in ((coarse, 0) if len(rows) % 2 == 0 else (0, coarse)):
+            matcher.config.coarse_keypoints = n
+            t0 = time.perf_counter()
+            searches[n] = (matcher.match(*args).quarter_turns, time.perf_counter() - t0)
+        matcher.config.coarse_keypoints = coarse
+        (picked, search_s), (picked_full, search_full_s) = searches[coarse], searches[0]
         best = max(range(4), key=lambda k: per_turn[str(k)]["right"])
         rows.append({"capture": name, "pair": [a, b], "region": region, "per_turn": per_turn, "picked": picked,
-                     "most_right": best, "search_s": search_s})
+                     "most_right": best, "search_s": search_s, "picked_without_coarse": picked_full,
+                     "search_without_coarse_s": search_full_s})
         line = " ".join(f"{int(k) * 90:3d}:{v['matches']:4d}/{v['right']:4d}/{v['support']:4d}"
                         for k, v in per_turn.items())
-        print(f"{name} {a}-{b} {region:5s} {line}  picked {picked * 90:3d}, most right {best * 90:3d}", flush=True)
+        print(f"{name} {a}-{b} {region:5s} {line}  picked {picked * 90:3d} ({search_s:.2f} s; without the coarse pass "
+              f"{picked_full * 90:3d}, {search_full_s:.2f} s), most right {best * 90:3d}", flush=True)
     return rows
 
 
@@ -123,6 +133,11 @@ def main(argv=None) -> int:
                sum(r["per_turn"]["0"]["right"] < 30 for r in rows),
                "pairs_with_under_30_right_at_picked_turn": sum(r["per_turn"][str(r["picked"])]["right"] < 30 for r in rows),
                "search_s_median": float(np.median([r["search_s"] for r in rows])),
+               "search_s_total": float(sum(r["search_s"] for r in rows)),
+               "search_without_coarse_s_total": float(sum(r["search_without_coarse_s"] for r in rows)),
+               "right_matches_at_picked_turn_without_coarse":
+                   sum(r["per_turn"][str(r["picked_without_coarse"])]["right"] for r in rows),
+               "picked_differs_from_without_coarse": sum(r["picked"] != r["picked_without_coarse"] for r in rows),
                "most_support_of_a_wrong_turn": wrong_turn_support(rows)}
     print(json.dumps(summary, indent=1))
     out = {**run_header(load=True), "commit": commit, "command": "benchmarks/rotated_matching.py " + " ".join(argv or sys.argv[1:]),

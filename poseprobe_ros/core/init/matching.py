@@ -61,6 +61,12 @@ class MatcherConfig:
     many of its matches agree with one fundamental matrix and the caller's check confirms them (0: only at
     `accept_support`). The check matters: on repetitive walls a wrong turn's matches agreed with one fundamental
     matrix 86 times (BENCHMARKS.md, "A predicted turn taken early")."""
+    coarse_keypoints: int = 256
+    """Where an image's region has more keypoints than this, the turns are first matched on this many of each
+    image's highest-scoring ones, and only the turns whose coarse support is within `coarse_margin` of the best are
+    matched in full, best first (0: every turn in full). LightGlue's cost grows with the keypoints squared."""
+    coarse_margin: float = 0.5
+    """A turn is matched in full when its coarse support reaches this share of the best turn's."""
     expected_margin_deg: float = 20.0
     """A predicted in-plane angle counts as clear when it is within this many degrees of a quarter turn. Nearer 45
     deg both neighbouring turns match, and the lower support could settle on the poorer of the two."""
@@ -101,6 +107,7 @@ class _Features:
     image_size: tuple[int, int]  # (W, H) of the image the features were extracted on
     scale: float = 1.0  # extraction image = (input - offset) * scale
     offset: np.ndarray = None  # [2]
+    score: np.ndarray = None  # [N] detector score (higher: more distinctive)
 
 
 def _extraction_uv(f: "_Features", idx) -> np.ndarray:
@@ -272,6 +279,7 @@ class Matcher:
                 out = extractor.extract(x, resize=None)
             uv = out["keypoints"][0].cpu().numpy().astype(np.float64)
             desc = out["descriptors"][0]
+            score = out["keypoint_scores"][0].cpu().numpy().astype(np.float64)
         elif self.backend == "sift":
             if self._sift is None:
                 self._sift = cv2.SIFT_create(nfeatures=self.config.max_keypoints)
@@ -281,6 +289,7 @@ class Matcher:
             desc = np.zeros((0, 128), np.float32) if desc is None else desc
             # RootSIFT: Hellinger kernel makes L2 matching more reliable
             desc = np.sqrt(desc / (np.abs(desc).sum(axis=1, keepdims=True) + 1e-7)).astype(np.float32)
+            score = np.array([k.response for k in kps], dtype=np.float64)
         else:
             xf = self._xfeat_model()
             x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None].float().to(xf.dev) / 255.0
@@ -288,10 +297,11 @@ class Matcher:
                 out = xf.detectAndCompute(x, top_k=self.config.max_keypoints)[0]
             uv = out["keypoints"].cpu().numpy().astype(np.float64)
             desc = out["descriptors"]
+            score = out["scores"].cpu().numpy().astype(np.float64)
         # back to input pixels: pixel centres map as u = (u_s + 0.5) / scale - 0.5 + offset
         uv = (uv + 0.5) / scale - 0.5 + offset if len(uv) else uv
         feats = _Features(uv=uv, desc=desc, in_probe=_inside(probe, uv) if len(uv) else np.zeros(0, bool),
-                          image_size=(rgb.shape[1], rgb.shape[0]), scale=scale, offset=offset)
+                          image_size=(rgb.shape[1], rgb.shape[0]), scale=scale, offset=offset, score=score)
         self._cache[key] = feats
         return feats
 
@@ -334,6 +344,8 @@ class Matcher:
         if expected_angle_deg is not None and turn_of_angle(expected_angle_deg) in {k % 4 for k in turns}:
             turns = turns_starting_with(turn_of_angle(expected_angle_deg), turns)
             clear = off_turn_deg(expected_angle_deg) <= self.config.expected_margin_deg
+        if not clear:
+            turns = self._coarse_turns(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, turns)
         best, best_support = Matches.empty(), -1
         for n, k in enumerate(turns):  # full-size matching at each turn, the most epipolar-consistent set wins
             m = self._match_turned(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, k % 4)
@@ -346,6 +358,32 @@ class Matcher:
                     and support >= self.config.accept_expected_support and (confirm is None or confirm(m))):
                 break
         return best
+
+    def _coarse_turns(self, key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region: str,
+                      turns: tuple[int, ...]) -> tuple[int, ...]:
+        """The turns worth matching in full, best first, from matches of each image's strongest keypoints (all of
+        `turns` in their order when the region has too few keypoints for the coarse pass to be cheaper, or when no
+        turn's coarse matches agree with one fundamental matrix)."""
+        n = self.config.coarse_keypoints
+        fa, ia = self._selected(key_a, rgb_a, mask_a, region)
+        fb0, ib0 = self._selected(key_b, rgb_b, mask_b, region)
+        if n <= 0 or self.backend == "sift" or fa.score is None or max(len(ia), len(ib0)) <= n:
+            return turns
+        sa = ia[np.argsort(-fa.score[ia], kind="stable")[:n]]
+        support = {}
+        for k in turns:
+            fb, ib = self._selected(*self._turned(key_b, rgb_b, mask_b, k % 4), region)
+            sb = ib[np.argsort(-fb.score[ib], kind="stable")[:n]]
+            if len(sa) < 2 or len(sb) < 2:
+                support[k] = 0
+                continue
+            pa, pb, _ = self._pair(fa, sa, fb, sb)
+            support[k] = fundamental_support(fa.uv[sa[pa]], fb.uv[sb[pb]], self.config.epipolar_px)
+        top = max(support.values())
+        if top == 0:
+            return turns
+        return tuple(sorted((k for k in turns if support[k] >= self.config.coarse_margin * top),
+                            key=lambda k: -support[k]))
 
     def _match_turned(self, key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region: str, k: int) -> Matches:
         """Matches with image b turned by k quarter turns, uv_b mapped back into the unturned image."""

@@ -79,19 +79,24 @@ def test_learned_matcher_finds_a_quarter_turned_view():
     assert right(searched) >= 0.9 * len(searched)
 
 
+def _rolled_100_deg():
+    """(a, mask a, b, mask b): a textured square, and the image turned by 100 deg about its centre (scaled 0.95)."""
+    a = _textured(seed=3)
+    mask_a = np.zeros((360, 480), bool)
+    mask_a[60:300, 120:360] = True
+    H = np.vstack([cv2.getRotationMatrix2D((240.0, 180.0), 100.0, 0.95), [0.0, 0.0, 1.0]])
+    b = cv2.warpPerspective(a, H, (480, 360))
+    return a, mask_a, b, cv2.warpPerspective(mask_a.astype(np.uint8), H, (480, 360)) > 0
+
+
 def test_expected_turn_is_taken_at_the_lower_support_and_a_wrong_one_is_searched_past(monkeypatch):
     """A clearly expected turn that reaches accept_expected_support ends the search at one matching; a wrong one
     (its matches far below that support) does not stop it, nor does an angle near 45 deg, where two turns match, nor
     matches that the caller's check does not confirm."""
-    a = _textured(seed=3)
-    mask_a = np.zeros((360, 480), bool)
-    mask_a[60:300, 120:360] = True
-    R = cv2.getRotationMatrix2D((240.0, 180.0), 100.0, 0.95)
-    H = np.vstack([R, [0.0, 0.0, 1.0]])
-    b = cv2.warpPerspective(a, H, (480, 360))
-    mask_b = cv2.warpPerspective(mask_a.astype(np.uint8), H, (480, 360)) > 0
+    a, mask_a, b, mask_b = _rolled_100_deg()
     # accept_support above any set here: only the expected turn's lower threshold can stop the search early
-    matcher = Matcher(MatcherConfig(backend="aliked", probe_crop_px=480, accept_support=100000))
+    # and no coarse pass: each turn tried is matched in full
+    matcher = Matcher(MatcherConfig(backend="aliked", probe_crop_px=480, accept_support=100000, coarse_keypoints=0))
     tried = []
     match_turned = matcher._match_turned
     monkeypatch.setattr(matcher, "_match_turned", lambda *args: tried.append(args[-1]) or match_turned(*args))
@@ -109,6 +114,26 @@ def test_expected_turn_is_taken_at_the_lower_support_and_a_wrong_one_is_searched
     tried.clear()
     matcher.match(0, a, mask_a, 1, b, mask_b, quarter_turns=(0, 2), expected_angle_deg=95.0)  # not a turn to try
     assert tried == [0, 2]
+
+
+def test_coarse_pass_matches_only_the_winning_turn_in_full(monkeypatch):
+    """Matched on each image's 256 strongest keypoints, the turn that undoes a 100 deg roll stands out; it alone is
+    matched in full, and gives the matches the full search over every turn gives."""
+    a, mask_a, b, mask_b = _rolled_100_deg()
+    searches = {}
+    for coarse in (0, 256):
+        matcher = Matcher(MatcherConfig(backend="aliked", probe_crop_px=480, accept_support=100000,
+                                        coarse_keypoints=coarse))
+        tried = []
+        match_turned = matcher._match_turned
+        monkeypatch.setattr(matcher, "_match_turned", lambda *args: tried.append(args[-1]) or match_turned(*args))
+        m = matcher.match(0, a, mask_a, 1, b, mask_b)
+        assert matcher.features(0, a, mask_a).in_probe.sum() > coarse  # enough keypoints for the coarse pass
+        searches[coarse] = (m, tried)
+    (full, tried_all), (coarse, tried_coarse) = searches[0], searches[256]
+    assert sorted(tried_all) == [0, 1, 2, 3] and tried_coarse == [3]
+    assert coarse.quarter_turns == full.quarter_turns == 3
+    assert np.array_equal(coarse.uv_a, full.uv_a) and np.array_equal(coarse.uv_b, full.uv_b)
 
 
 def _turned(uv: np.ndarray, k: int, width: int, height: int) -> np.ndarray:
