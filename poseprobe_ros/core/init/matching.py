@@ -62,9 +62,9 @@ class MatcherConfig:
     `accept_support`). The check matters: on repetitive walls a wrong turn's matches agreed with one fundamental
     matrix 86 times (BENCHMARKS.md, "A predicted turn taken early")."""
     coarse_keypoints: int = 256
-    """Where an image's region has more keypoints than this, the turns are first matched on this many of each
-    image's highest-scoring ones, and only the turns whose coarse support is within `coarse_margin` of the best are
-    matched in full, best first (0: every turn in full). LightGlue's cost grows with the keypoints squared."""
+    """When the first turn falls short of `accept_support` and an image's region has more keypoints than this,
+    every turn is matched on this many of each image's highest-scoring keypoints, and only the other turns whose
+    coarse support reaches `coarse_margin` of the best are matched in full, best first (0: each in full)."""
     coarse_margin: float = 0.5
     """A turn is matched in full when its coarse support reaches this share of the best turn's."""
     expected_margin_deg: float = 20.0
@@ -329,7 +329,8 @@ class Matcher:
                 turn is tried first (unless `quarter_turns` leaves it out), and taken at `accept_expected_support`
                 when the angle is within `expected_margin_deg` of it and `confirm` (given the matches) agrees.
         Returns:
-            Matches (possibly empty) of the turn with the most matches that agree with one fundamental matrix (a
+            Matches (possibly empty) of the turn, of those matched in full (`coarse_keypoints`), with the most
+            matches that agree with one fundamental matrix (a
             clearly expected turn at `accept_expected_support`, else the first to reach `accept_support`, else the
             first on a tie), uv_b in the unturned image b and the turn in `quarter_turns`.
         """
@@ -344,19 +345,23 @@ class Matcher:
         if expected_angle_deg is not None and turn_of_angle(expected_angle_deg) in {k % 4 for k in turns}:
             turns = turns_starting_with(turn_of_angle(expected_angle_deg), turns)
             clear = off_turn_deg(expected_angle_deg) <= self.config.expected_margin_deg
-        if not clear:
-            turns = self._coarse_turns(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, turns)
         best, best_support = Matches.empty(), -1
-        for n, k in enumerate(turns):  # full-size matching at each turn, the most epipolar-consistent set wins
+        pending, first = list(turns), True
+        while pending:  # full-size matching at each turn, the most epipolar-consistent set wins
+            k = pending.pop(0)
             m = self._match_turned(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, k % 4)
             support = fundamental_support(m.uv_a, m.uv_b, self.config.epipolar_px)
             if support > best_support:
                 best, best_support = m, support
             if self.config.accept_support and support >= self.config.accept_support:
                 break
-            if (clear and n == 0 and self.config.accept_expected_support
+            if (clear and first and self.config.accept_expected_support
                     and support >= self.config.accept_expected_support and (confirm is None or confirm(m))):
                 break
+            if first:  # the first turn fell short: the others are ranked (and pruned) by a cheap coarse pass
+                pending = [t for t in self._coarse_turns(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, turns)
+                           if t != k]
+            first = False
         return best
 
     def _coarse_turns(self, key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region: str,

@@ -117,8 +117,9 @@ def test_expected_turn_is_taken_at_the_lower_support_and_a_wrong_one_is_searched
 
 
 def test_coarse_pass_matches_only_the_winning_turn_in_full(monkeypatch):
-    """Matched on each image's 256 strongest keypoints, the turn that undoes a 100 deg roll stands out; it alone is
-    matched in full, and gives the matches the full search over every turn gives."""
+    """The first turn falls short; matched on each image's 256 strongest keypoints, the turn that undoes a 100 deg
+    roll stands out, and it alone of the others is matched in full: the matches the full search over every turn
+    gives."""
     a, mask_a, b, mask_b = _rolled_100_deg()
     searches = {}
     for coarse in (0, 256):
@@ -131,7 +132,7 @@ def test_coarse_pass_matches_only_the_winning_turn_in_full(monkeypatch):
         assert matcher.features(0, a, mask_a).in_probe.sum() > coarse  # enough keypoints for the coarse pass
         searches[coarse] = (m, tried)
     (full, tried_all), (coarse, tried_coarse) = searches[0], searches[256]
-    assert sorted(tried_all) == [0, 1, 2, 3] and tried_coarse == [3]
+    assert sorted(tried_all) == [0, 1, 2, 3] and tried_coarse == [0, 3]
     assert coarse.quarter_turns == full.quarter_turns == 3
     assert np.array_equal(coarse.uv_a, full.uv_a) and np.array_equal(coarse.uv_b, full.uv_b)
 
