@@ -358,6 +358,15 @@ def trust_loop_overrule() -> str:
         trust_report.report(RESULTS / "results_trust_plain_04ec074.json")])
 
 
+@renderer
+def trust_coarse_turns() -> str:
+    """The trust benchmark before and with the coarse pass of the turn search (0b22fdd)."""
+    return "\n\n".join([
+        trust_report.compare(RESULTS / "results_trust_dev.json", RESULTS / "results_trust_dev_coarse.json"),
+        trust_report.compare(RESULTS / "results_trust_heldback.json", RESULTS / "results_trust_heldback_coarse.json"),
+        trust_report.compare(RESULTS / "results_trust_heldback2.json", RESULTS / "results_trust_heldback2_coarse.json")])
+
+
 def arm_cell_table(name: str) -> str:
     import arm_cell  # its imports are heavy (OpenCV, the package): only where a block needs it
 
