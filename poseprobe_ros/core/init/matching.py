@@ -107,7 +107,7 @@ class _Features:
     image_size: tuple[int, int]  # (W, H) of the image the features were extracted on
     scale: float = 1.0  # extraction image = (input - offset) * scale
     offset: np.ndarray = None  # [2]
-    score: np.ndarray = None  # [N] detector score (higher: more distinctive)
+    score: np.ndarray = None  # [N] detector score (higher: more distinctive); None for SIFT
 
 
 def _extraction_uv(f: "_Features", idx) -> np.ndarray:
@@ -289,7 +289,7 @@ class Matcher:
             desc = np.zeros((0, 128), np.float32) if desc is None else desc
             # RootSIFT: Hellinger kernel makes L2 matching more reliable
             desc = np.sqrt(desc / (np.abs(desc).sum(axis=1, keepdims=True) + 1e-7)).astype(np.float32)
-            score = np.array([k.response for k in kps], dtype=np.float64)
+            score = None  # rotation invariant: no turn search, so no coarse pass to rank by score
         else:
             xf = self._xfeat_model()
             x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None].float().to(xf.dev) / 255.0
@@ -372,7 +372,7 @@ class Matcher:
         n = self.config.coarse_keypoints
         fa, ia = self._selected(key_a, rgb_a, mask_a, region)
         fb0, ib0 = self._selected(key_b, rgb_b, mask_b, region)
-        if n <= 0 or self.backend == "sift" or fa.score is None or max(len(ia), len(ib0)) <= n:
+        if n <= 0 or fa.score is None or max(len(ia), len(ib0)) <= n:
             return turns
         sa = ia[np.argsort(-fa.score[ia], kind="stable")[:n]]
         support = {}
