@@ -22,7 +22,7 @@ from ..init.silhouette import Silhouette
 from ..optim.bundle_adjust import FD_STEP, se3_exp_np, so3_log_np, tangency_px, two_view_residuals
 from ..init.visual_hull import HullView
 from .hand_eye import HandEyeStart, closed_form, motion_problem, scaled
-from .probe_centre import hull_centroid
+from .probe_centre import probe_centre
 
 
 @dataclass
@@ -72,6 +72,9 @@ class ArmCalibrationConfig:
     """Residuals (in units of their sigma) beyond this count linearly, not squared; not the arm's prior."""
     silhouette_weight: float = 1.0
     max_nfev: int = 60
+    frontier_tolerance_mm: float = 3.0
+    """How far a frontier point may lie from the support plane or the probe's top and still count as on it (the
+    spread on the development arm bags, cameras from the calibration: 1-5 mm)."""
 
 
 @dataclass
@@ -335,7 +338,7 @@ def calibrate_arm_cell(views: list[ArmView], pairs: list[PairMatches], base_fram
             base[k] = v.T_base_flange @ X
         source.setdefault(k, "arm+vision")
     gaps = [_pose_gap(Z @ scaled(views[k].T_probe_camera, s), base[k]) for k in fit]
-    T_base_probe, centre_from = _centred_probe(views, base, Z, s)
+    T_base_probe, centre_from = _centred_probe(views, base, Z, s, cfg)
     return ArmCalibration(True, f"calibrated from {len(fit)} views", base_frame, X, Z, T_base_probe, centre_from,
                           s, base, source, len(fit), float(np.sqrt(np.mean([g[0] ** 2 for g in gaps]))),
                           float(1000.0 * np.sqrt(np.mean([g[1] ** 2 for g in gaps]))), reproj, *sigma, start)
@@ -400,13 +403,17 @@ def _underdetermined(sigma: tuple[float, float, float], cfg: ArmCalibrationConfi
     return ""
 
 
-def _centred_probe(views: list[ArmView], base: dict[int, np.ndarray], Z: np.ndarray, s: float) -> tuple[np.ndarray, str]:
-    """T_base_probe with its origin at the visual hull's centroid (probe_centre.py), else Z itself."""
-    hull = [HullView(T, views[k].K, views[k].mask) for k, T in sorted(base.items()) if views[k].mask is not None]
-    centre, n = hull_centroid(hull, Z[:3, 3], 2.0 * s) if len(hull) >= 2 else (None, 0)
+def _centred_probe(views: list[ArmView], base: dict[int, np.ndarray], Z: np.ndarray, s: float,
+                   cfg: ArmCalibrationConfig) -> tuple[np.ndarray, str]:
+    """T_base_probe with Z's axes and its origin at the probe's centre from its silhouettes (probe_centre.py), else
+    Z itself."""
+    posed = {k: T for k, T in sorted(base.items()) if views[k].mask is not None}
+    hull = [HullView(T, views[k].K, views[k].mask) for k, T in posed.items()]
     out = Z.copy()
-    if centre is None:
-        return out, "probe frame (no visual hull)"
-    out[:3, 3] = centre
-    return out, f"visual hull of {len(hull)} views ({n} voxels)"
-
+    if len(hull) < 2:
+        return out, "probe frame (fewer than two masks)"
+    centre, how = probe_centre(hull, {k: views[k].silhouette for k in posed}, posed, Z[:3, 3], 2.0 * s,
+                               1e-3 * cfg.frontier_tolerance_mm)
+    if centre is not None:
+        out[:3, 3] = centre
+    return out, how

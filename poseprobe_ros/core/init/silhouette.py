@@ -75,16 +75,14 @@ def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
-def tangency_residuals(T_a: np.ndarray, sil_a: Silhouette, T_b: np.ndarray, sil_b: Silhouette,
-                       max_range_deg: float = 150.0, softness: float = 0.0) -> np.ndarray:
-    """[2] differences (radians, a minus b) of the lowest and the highest epipolar-plane angle touching
-    each silhouette, under poses T_probe_camera of views a and b; NaN where not a tangency (cut by the
-    image border, or the epipole inside a silhouette so that the range wraps). softness > 0 (radians,
-    about a pixel's angle) takes smooth extremes, for optimisation."""
+def _pair_angles(T_a: np.ndarray, sil_a: Silhouette, T_b: np.ndarray, sil_b: Silhouette,
+                 max_range_deg: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """Each outline ray's epipolar-plane angle in views a and b, unwrapped about one reference; None where the
+    baseline vanishes or a range wraps past max_range_deg (the epipole inside a silhouette)."""
     base = T_b[:3, 3] - T_a[:3, 3]
     norm = np.linalg.norm(base)
     if norm < 1e-12:
-        return np.full(2, np.nan)
+        return None
     b = base / norm
     u1 = _cross3(b, np.array([1.0, 0.0, 0.0] if abs(b[0]) < 0.9 else [0.0, 1.0, 0.0]))
     u1 /= np.linalg.norm(u1)
@@ -94,16 +92,56 @@ def tangency_residuals(T_a: np.ndarray, sil_a: Silhouette, T_b: np.ndarray, sil_
     ref = np.angle(np.exp(1j * ta).mean())  # unwrap both around view a's mean plane
     ta = np.angle(np.exp(1j * (ta - ref)))
     tb = np.angle(np.exp(1j * (tb - ref)))
-    out = np.full(2, np.nan)
     lim = np.radians(max_range_deg)
     if ta.max() - ta.min() > lim or tb.max() - tb.min() > lim:
+        return None
+    return ta, tb
+
+
+def tangency_residuals(T_a: np.ndarray, sil_a: Silhouette, T_b: np.ndarray, sil_b: Silhouette,
+                       max_range_deg: float = 150.0, softness: float = 0.0) -> np.ndarray:
+    """[2] differences (radians, a minus b) of the lowest and the highest epipolar-plane angle touching
+    each silhouette, under poses T_probe_camera of views a and b; NaN where not a tangency (cut by the
+    image border, or the epipole inside a silhouette so that the range wraps). softness > 0 (radians,
+    about a pixel's angle) takes smooth extremes, for optimisation."""
+    out = np.full(2, np.nan)
+    angles = _pair_angles(T_a, sil_a, T_b, sil_b, max_range_deg)
+    if angles is None:
         return out
+    ta, tb = angles
     for k, sign in enumerate((-1.0, 1.0)):
         ea, cut_a = _soft_extreme(ta, sil_a.cut, softness, sign)
         eb, cut_b = _soft_extreme(tb, sil_b.cut, softness, sign)
         if not (cut_a or cut_b):
             out[k] = ea - eb
     return out
+
+
+def frontier_points(T_a: np.ndarray, sil_a: Silhouette, T_b: np.ndarray, sil_b: Silhouette,
+                    max_range_deg: float = 150.0) -> np.ndarray:
+    """[k,3] (k <= 2) frontier points of a pair: where each extreme epipolar plane touches the object, the
+    midpoint of the two outline rays that span it (frame of the poses T_frame_camera). They lie on the object's
+    surface whatever its shape: for cameras above a table, the lower one on the object's footprint, the upper on
+    its top. Extremes cut by the image border give none."""
+    angles = _pair_angles(T_a, sil_a, T_b, sil_b, max_range_deg)
+    if angles is None:
+        return np.zeros((0, 3))
+    ta, tb = angles
+    points = []
+    for pick in (np.argmin, np.argmax):
+        ia, ib = int(pick(ta)), int(pick(tb))
+        if sil_a.cut[ia] or sil_b.cut[ib]:
+            continue
+        da, db = T_a[:3, :3] @ sil_a.rays[ia], T_b[:3, :3] @ sil_b.rays[ib]
+        ca, cb = T_a[:3, 3], T_b[:3, 3]
+        # closest points ca + s da, cb + t db of the two rays (they nearly meet: both lie in one epipolar plane)
+        A = np.array([[da @ da, -(da @ db)], [da @ db, -(db @ db)]])
+        if abs(np.linalg.det(A)) < 1e-12:
+            continue
+        s, t = np.linalg.solve(A, np.array([(cb - ca) @ da, (cb - ca) @ db]))
+        if s > 0 and t > 0:
+            points.append(0.5 * (ca + s * da + cb + t * db))
+    return np.array(points).reshape(-1, 3)
 
 
 def tangency_error_deg(T_a: np.ndarray, sil_a: Silhouette, T_b: np.ndarray, sil_b: Silhouette) -> float:
