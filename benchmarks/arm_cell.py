@@ -257,6 +257,22 @@ def markdown_table(results: dict) -> str:
     return "\n".join(lines)
 
 
+def probe_centre_table(before: dict, after: dict) -> str:
+    """Per bag in both runs: the probe centre's error before and after, the hand-eye's translation error beside it
+    (the cameras' shared error moves the probe too), and how the later run found the centre."""
+    earlier = {r["bag"]: r["package"] for r in before["bags"]}
+    lines = ["| bag | probe mm before | probe mm after | X mm before / after | centre found from (after) |",
+             "|" + "---|" * 5]
+    for r in after["bags"]:
+        b, a = earlier.get(r["bag"]), r["package"]
+        if b is None:
+            continue
+        lines.append(f"| {r['bag']} | {_f(b['probe_mm'], '.1f')} | {_f(a['probe_mm'], '.1f')} | "
+                     f"{_f(b['X_trans_mm'], '.1f')} / {_f(a['X_trans_mm'], '.1f')} | "
+                     f"{a['probe_centre_from'] or ('refused' if not a['arm_ok'] else '-')} |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fresh", default=DEFAULT_FRESH, help="SEED:KIND:VIEWS:RATE_HZ,... ('' = none)")

@@ -373,6 +373,15 @@ def arm_cell_table(name: str) -> str:
     return block((name,), arm_cell.markdown_table(load(name)))
 
 
+@renderer
+def arm_cell_probe_centre() -> str:
+    """The probe centre's error before (a07c7cd: the hull's centroid) and after (393642d: the frontier points)."""
+    import arm_cell
+
+    before, after = "results_arm_cell_frontier_base.json", "results_arm_cell_frontier.json"
+    return block((before, after), arm_cell.probe_centre_table(load(before), load(after)))
+
+
 def latency_table(name: str) -> str:
     import latency
 
@@ -666,6 +675,7 @@ for _name, _table, _file in (("arm-cell-bags", arm_cell_table, "results_arm_cell
                              ("arm-cell-speed", arm_cell_table, "results_arm_cell_speed.json"),
                              ("arm-cell-7ea655b", arm_cell_table, "results_arm_cell_7ea655b.json"),
                              ("arm-cell-sweep", arm_cell_table, "results_arm_cell_sweep.json"),
+                             ("arm-cell-frontier", arm_cell_table, "results_arm_cell_frontier.json"),
                              ("latency-replay", latency_table, "results_latency.json"),
                              ("latency-dds", latency_table, "results_latency_dds.json"),
                              ("latency-paths", latency_table, "results_latency_paths.json"),
