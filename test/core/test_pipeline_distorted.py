@@ -1,0 +1,33 @@
+"""A can seen through a plumb_bob lens (k1 about 0.09), written as a bag and read back as replay reads it: every view
+is right (< 2 deg, the trust benchmark's "right") or refused with a reason, never registered wrong; the lens reaches
+the pipeline (issue 22, items 5 and 7). Whether its pinhole twin agrees within 0.1 deg is benchmarks/distortion_twins.py's
+question (BENCHMARKS.md: missed)."""
+from __future__ import annotations
+
+import numpy as np
+
+from poseprobe_ros.bagio.reader import read_capture_bag
+from poseprobe_ros.core.config import PipelineConfig
+from poseprobe_ros.core.evaluation import evaluate_poses
+from poseprobe_ros.core.pipeline import estimate_capture
+from poseprobe_ros.synth.capture import CaptureConfig, make_capture, write_capture_bag
+from poseprobe_ros.synth.scene import SceneConfig
+from poseprobe_ros.synth.views import ViewConfig
+
+RIGHT_DEG = 2.0
+
+
+def test_a_distorted_can_is_right_or_refused_per_view(tmp_path):
+    config = CaptureConfig(seed=7031, probe_kind="can", n_views=3, n_eval=0, scene=SceneConfig(probe_kind="can"),
+                           views=ViewConfig(distortion=True, k1_range=(0.08, 0.1)))
+    bag = read_capture_bag(write_capture_bag(make_capture(config), tmp_path / "can_distorted.mcap"))
+    assert all(abs(f.camera.D[0]) >= 0.08 for f in bag.frames)  # the lens travels with the frames
+    run = estimate_capture(bag.frames, PipelineConfig(), max_steps=0)
+    refused = [e for e in run.estimates if not e.registered]
+    assert all(e.reason and e.T_probe_camera is None for e in refused), [e.reason for e in refused]
+    registered = [(e.stamp, e.T_probe_camera) for e in run.estimates if e.registered]
+    # measured when written: 3 of 3 reported, 0.48 and 0.53 deg; a change that refuses this capture must say why
+    assert len(registered) >= 2, [e.reason for e in run.estimates]
+    errors = evaluate_poses(registered, bag.ground_truth).by_alignment["pair_anchored"].rot_deg
+    assert max(errors.values()) < RIGHT_DEG, (errors, [e.reason for e in run.estimates])
+    assert all(np.isfinite(T).all() for _, T in registered)
