@@ -147,8 +147,12 @@ def _project(X: np.ndarray, T: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, n
 def triangulate_depths(T_i: np.ndarray, K_i: np.ndarray, uv_i: np.ndarray, T_j: np.ndarray, K_j: np.ndarray,
                        uv_j: np.ndarray, min_parallax_deg: float) -> tuple[np.ndarray, np.ndarray]:
     """Midpoint triangulation; depths (camera z) of each match in view i and view j, NaN where ill-posed."""
-    di, dj = _rays(T_i, K_i, uv_i), _rays(T_j, K_j, uv_j)
-    ci, cj = T_i[:3, 3], T_j[:3, 3]
+    return _ray_depths(T_i[:3, 3], _rays(T_i, K_i, uv_i), T_j[:3, 3], _rays(T_j, K_j, uv_j), min_parallax_deg)
+
+
+def _ray_depths(ci: np.ndarray, di: np.ndarray, cj: np.ndarray, dj: np.ndarray,
+                min_parallax_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """triangulate_depths on rays ci + a di, cj + b dj (the rays computed once for both of its callers)."""
     # minimise |ci + a di - cj - b dj|: 2x2 normal equations per match
     a11 = (di * di).sum(1)
     a22 = (dj * dj).sum(1)
@@ -159,8 +163,10 @@ def triangulate_depths(T_i: np.ndarray, K_i: np.ndarray, uv_i: np.ndarray, T_j: 
     det = a11 * a22 - a12 * a12
     a = (b1 * a22 - a12 * b2) / np.where(np.abs(det) < 1e-18, np.nan, det)
     b = (a11 * b2 - a12 * b1) / np.where(np.abs(det) < 1e-18, np.nan, det)
-    cosang = (di * dj).sum(1) / np.sqrt(a11 * a22)
-    ok = (a > 0) & (b > 0) & (np.degrees(np.arccos(np.clip(cosang, -1, 1))) >= min_parallax_deg)
+    ok = (a > 0) & (b > 0)
+    if min_parallax_deg > 0:  # the angle costs an arccos per match: only where a floor asks for it
+        cosang = (di * dj).sum(1) / np.sqrt(a11 * a22)
+        ok &= np.degrees(np.arccos(np.clip(cosang, -1, 1))) >= min_parallax_deg
     return np.where(ok, a, np.nan), np.where(ok, b, np.nan)
 
 
@@ -168,10 +174,11 @@ def triangulate_midpoints(T_i: np.ndarray, K_i: np.ndarray, uv_i: np.ndarray, T_
                           uv_j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Midpoints [N,3] (probe frame) of the closest points of each match's two rays, and [N] bool
     where both depths are positive (NaN-free otherwise: the points there are meaningless)."""
-    d_i, d_j = triangulate_depths(T_i, K_i, uv_i, T_j, K_j, uv_j, 0.0)
+    di, dj = _rays(T_i, K_i, uv_i), _rays(T_j, K_j, uv_j)
+    d_i, d_j = _ray_depths(T_i[:3, 3], di, T_j[:3, 3], dj, 0.0)
     ok = np.isfinite(d_i) & np.isfinite(d_j)
-    X_i = T_i[:3, 3] + np.where(ok, d_i, 1.0)[:, None] * _rays(T_i, K_i, uv_i)
-    X_j = T_j[:3, 3] + np.where(ok, d_j, 1.0)[:, None] * _rays(T_j, K_j, uv_j)
+    X_i = T_i[:3, 3] + np.where(ok, d_i, 1.0)[:, None] * di
+    X_j = T_j[:3, 3] + np.where(ok, d_j, 1.0)[:, None] * dj
     return 0.5 * (X_i + X_j), ok
 
 
