@@ -322,6 +322,20 @@ def poses_trust() -> str:
         ["bag", "before (`results_poses.json`): reported / rot um / trans um", "with the trust checks"], rows))
 
 
+@renderer
+def poses_trust_coarse() -> str:
+    """The bundled bags with the trust checks (69dc008) and again at 177fa53 (the coarse pass and what followed)."""
+    before, after = by_bag(load("results_poses_trust.json")["rows"]), load("results_poses_coarse.json")["rows"]
+    rows = []
+    for r in after:
+        b = before.get(short(r["bag"]))
+        new = (f"{r['registered']} / {f(r['umeyama_rot_deg'])} / {f(r['umeyama_trans_x100'])}"
+               if "registered" in r else "0 (refused)")
+        rows.append([r["bag"], f"{b['registered']} / {rot_trans(b)}" if b else "–", new])
+    return block(("results_poses_trust.json", "results_poses_coarse.json"), table(
+        ["bag", "69dc008: reported / rot um / trans um", "177fa53"], rows))
+
+
 # -- trust, arm cell, latency (their scripts' own tables) -------------------------------------------------------------
 
 @renderer
