@@ -310,30 +310,31 @@ def scene_regate() -> str:
         ["bag", "run in the file", "default (`results_poses.json`)", "re-gate 2 px"], rows))
 
 
+def _reported_before_after(before_file: str, after_file: str, after_cell: Callable[[dict], str],
+                           head: list[str]) -> str:
+    """Per bag of `after_file`: reported views / rotation / translation before (run_poses' final stage) and after."""
+    before, after = by_bag(load(before_file)["rows"]), load(after_file)["rows"]
+    rows = [[r["bag"], f"{b['registered']} / {rot_trans(b)}" if (b := before.get(short(r["bag"]))) else "–",
+             after_cell(r)] for r in after]
+    return block((before_file, after_file), table(head, rows))
+
+
 @renderer
 def poses_trust() -> str:
-    before, after = by_bag(load("results_poses.json")["rows"]), load("results_poses_trust.json")["rows"]
-    rows = []
-    for r in after:
-        b = before.get(short(r["bag"]))
-        rows.append([r["bag"], f"{b['registered']} / {rot_trans(b)}" if b else "–",
-                     f"{r['registered']} / {rot_trans(r)}"])
-    return block(("results_poses.json", "results_poses_trust.json"), table(
-        ["bag", "before (`results_poses.json`): reported / rot um / trans um", "with the trust checks"], rows))
+    return _reported_before_after("results_poses.json", "results_poses_trust.json",
+                                  lambda r: f"{r['registered']} / {rot_trans(r)}",
+                                  ["bag", "before (`results_poses.json`): reported / rot um / trans um",
+                                   "with the trust checks"])
 
 
 @renderer
 def poses_trust_coarse() -> str:
     """The bundled bags with the trust checks (69dc008) and again at 177fa53 (the coarse pass and what followed)."""
-    before, after = by_bag(load("results_poses_trust.json")["rows"]), load("results_poses_coarse.json")["rows"]
-    rows = []
-    for r in after:
-        b = before.get(short(r["bag"]))
-        new = (f"{r['registered']} / {f(r['umeyama_rot_deg'])} / {f(r['umeyama_trans_x100'])}"
-               if "registered" in r else "0 (refused)")
-        rows.append([r["bag"], f"{b['registered']} / {rot_trans(b)}" if b else "–", new])
-    return block(("results_poses_trust.json", "results_poses_coarse.json"), table(
-        ["bag", "69dc008: reported / rot um / trans um", "177fa53"], rows))
+    return _reported_before_after(
+        "results_poses_trust.json", "results_poses_coarse.json",
+        lambda r: (f"{r['registered']} / {f(r['umeyama_rot_deg'])} / {f(r['umeyama_trans_x100'])}"
+                   if "registered" in r else "0 (refused)"),
+        ["bag", "69dc008: reported / rot um / trans um", "177fa53"])
 
 
 # -- trust, arm cell, latency (their scripts' own tables) -------------------------------------------------------------
