@@ -15,8 +15,9 @@ from itertools import combinations
 import cv2
 import numpy as np
 
-from ..init.silhouette import Silhouette, frontier_points
+from ..init.silhouette import Silhouette, extreme_rays
 from ..init.visual_hull import HullView, carve, voxel_centres
+from ..optim.bundle_adjust import ray_depths
 
 
 @dataclass
@@ -48,10 +49,17 @@ def hull_voxels(views: list[HullView], centre: np.ndarray, radius: float, resolu
 
 
 def pair_frontier_points(poses: dict[int, np.ndarray], silhouettes: dict[int, Silhouette]) -> np.ndarray:
-    """[N,3] frontier points of every pair of posed views with an outline."""
+    """[N,3] frontier points of every pair of posed views with an outline: the midpoints of each extreme epipolar
+    plane's two outline rays (for cameras above a table, the lower on the object's footprint, the upper on its top)."""
     keys = sorted(k for k in poses if silhouettes.get(k) is not None)
-    found = [frontier_points(poses[a], silhouettes[a], poses[b], silhouettes[b]) for a, b in combinations(keys, 2)]
-    return np.concatenate(found) if found else np.zeros((0, 3))
+    points = []
+    for a, b in combinations(keys, 2):
+        ca, cb = poses[a][:3, 3], poses[b][:3, 3]
+        for da, db in extreme_rays(poses[a], silhouettes[a], poses[b], silhouettes[b]):
+            s, t = ray_depths(ca, da[None], cb, db[None], 0.0)
+            if np.isfinite(s[0]) and np.isfinite(t[0]):
+                points.append(0.5 * (ca + s[0] * da + cb + t[0] * db))
+    return np.array(points).reshape(-1, 3)
 
 
 def fit_slab(frontier: np.ndarray, cameras: np.ndarray, tolerance: float, max_outside: float = 0.1,

@@ -117,31 +117,21 @@ def tangency_residuals(T_a: np.ndarray, sil_a: Silhouette, T_b: np.ndarray, sil_
     return out
 
 
-def frontier_points(T_a: np.ndarray, sil_a: Silhouette, T_b: np.ndarray, sil_b: Silhouette,
-                    max_range_deg: float = 150.0) -> np.ndarray:
-    """[k,3] (k <= 2) frontier points of a pair: where each extreme epipolar plane touches the object, the
-    midpoint of the two outline rays that span it (frame of the poses T_frame_camera). They lie on the object's
-    surface whatever its shape: for cameras above a table, the lower one on the object's footprint, the upper on
-    its top. Extremes cut by the image border give none."""
+def extreme_rays(T_a: np.ndarray, sil_a: Silhouette, T_b: np.ndarray, sil_b: Silhouette,
+                 max_range_deg: float = 150.0) -> list[tuple[np.ndarray, np.ndarray]]:
+    """For each extreme epipolar plane of a pair that is a tangency (not cut by the image border), the two outline
+    rays that span it, as directions in the poses' frame (T_frame_camera). Where the rays meet is a frontier point:
+    on the object's surface whatever its shape."""
     angles = _pair_angles(T_a, sil_a, T_b, sil_b, max_range_deg)
     if angles is None:
-        return np.zeros((0, 3))
+        return []
     ta, tb = angles
-    points = []
+    out = []
     for pick in (np.argmin, np.argmax):
         ia, ib = int(pick(ta)), int(pick(tb))
-        if sil_a.cut[ia] or sil_b.cut[ib]:
-            continue
-        da, db = T_a[:3, :3] @ sil_a.rays[ia], T_b[:3, :3] @ sil_b.rays[ib]
-        ca, cb = T_a[:3, 3], T_b[:3, 3]
-        # closest points ca + s da, cb + t db of the two rays (they nearly meet: both lie in one epipolar plane)
-        A = np.array([[da @ da, -(da @ db)], [da @ db, -(db @ db)]])
-        if abs(np.linalg.det(A)) < 1e-12:
-            continue
-        s, t = np.linalg.solve(A, np.array([(cb - ca) @ da, (cb - ca) @ db]))
-        if s > 0 and t > 0:
-            points.append(0.5 * (ca + s * da + cb + t * db))
-    return np.array(points).reshape(-1, 3)
+        if not (sil_a.cut[ia] or sil_b.cut[ib]):
+            out.append((T_a[:3, :3] @ sil_a.rays[ia], T_b[:3, :3] @ sil_b.rays[ib]))
+    return out
 
 
 def tangency_error_deg(T_a: np.ndarray, sil_a: Silhouette, T_b: np.ndarray, sil_b: Silhouette) -> float:

@@ -147,12 +147,12 @@ def _project(X: np.ndarray, T: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, n
 def triangulate_depths(T_i: np.ndarray, K_i: np.ndarray, uv_i: np.ndarray, T_j: np.ndarray, K_j: np.ndarray,
                        uv_j: np.ndarray, min_parallax_deg: float) -> tuple[np.ndarray, np.ndarray]:
     """Midpoint triangulation; depths (camera z) of each match in view i and view j, NaN where ill-posed."""
-    return _ray_depths(T_i[:3, 3], _rays(T_i, K_i, uv_i), T_j[:3, 3], _rays(T_j, K_j, uv_j), min_parallax_deg)
+    return ray_depths(T_i[:3, 3], _rays(T_i, K_i, uv_i), T_j[:3, 3], _rays(T_j, K_j, uv_j), min_parallax_deg)
 
 
-def _ray_depths(ci: np.ndarray, di: np.ndarray, cj: np.ndarray, dj: np.ndarray,
+def ray_depths(ci: np.ndarray, di: np.ndarray, cj: np.ndarray, dj: np.ndarray,
                 min_parallax_deg: float) -> tuple[np.ndarray, np.ndarray]:
-    """triangulate_depths on rays ci + a di, cj + b dj (the rays computed once for both of its callers)."""
+    """triangulate_depths on rays ci + a di, cj + b dj (for callers that have the rays already)."""
     # minimise |ci + a di - cj - b dj|: 2x2 normal equations per match
     a11 = (di * di).sum(1)
     a22 = (dj * dj).sum(1)
@@ -175,7 +175,7 @@ def triangulate_midpoints(T_i: np.ndarray, K_i: np.ndarray, uv_i: np.ndarray, T_
     """Midpoints [N,3] (probe frame) of the closest points of each match's two rays, and [N] bool
     where both depths are positive (NaN-free otherwise: the points there are meaningless)."""
     di, dj = _rays(T_i, K_i, uv_i), _rays(T_j, K_j, uv_j)
-    d_i, d_j = _ray_depths(T_i[:3, 3], di, T_j[:3, 3], dj, 0.0)
+    d_i, d_j = ray_depths(T_i[:3, 3], di, T_j[:3, 3], dj, 0.0)
     ok = np.isfinite(d_i) & np.isfinite(d_j)
     X_i = T_i[:3, 3] + np.where(ok, d_i, 1.0)[:, None] * di
     X_j = T_j[:3, 3] + np.where(ok, d_j, 1.0)[:, None] * dj
