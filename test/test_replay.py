@@ -152,7 +152,8 @@ def test_scene_stage_fills_renders_and_metrics(tmp_path):
     learned object branch, probe depth prior); renders/ and metrics.json carry it."""
     out = tmp_path / "scene"
     done = run_replay(str(BAG), "--out", str(out), "--max-refine-steps", "2", "--scene-budget-s", "20",
-                      "--scene-downscale", "8", "--scene-joint", "--scene-probe-depth", "--no-progress")
+                      "--scene-downscale", "8", "--scene-joint", "--scene-probe-depth", "--no-progress",
+                      "--set", "scene_eval_pose_steps=10")
     assert done.returncode == 0, done.stderr[-3000:]
     metrics = json.loads((out / "metrics.json").read_text())
     scene = metrics["scene"]
@@ -165,7 +166,7 @@ def test_scene_stage_fills_renders_and_metrics(tmp_path):
     truth = read_capture_bag(BAG)
     if truth.ground_truth.eval_views:
         nv = scene["novel_view"]
-        assert len(nv["per_view"]) == len(truth.ground_truth.eval_views)
+        assert len(nv["per_view"]) == len(truth.ground_truth.eval_views) and nv["test_time_steps"] == 10
         assert 0 < nv["with_refinement"]["psnr"] < 60 and 0 < nv["with_refinement"]["ssim"] <= 1
         assert nv["with_refinement"]["lpips"] is not None or nv["lpips_reason"]  # a value or the reason why not
     import numpy as np

@@ -52,7 +52,8 @@ def test_node_and_replay_train_the_scene_by_one_function_into_one_metrics_sectio
     # The replay's path: the same session class on a bag (scripted pipeline: the scene is what is compared).
     monkeypatch.setattr(replay_mod, "ProbeSession",
                         functools.partial(ProbeSession, pipeline_factory=lambda c: ScriptedPipeline()))
-    options = replay_mod.ReplayOptions(max_refine_steps=1, scene_budget_s=2.0, scene_downscale=8, progress=False)
+    options = replay_mod.ReplayOptions(max_refine_steps=1, scene_budget_s=2.0, scene_downscale=8, progress=False,
+                                         overrides=("scene_eval_pose_steps=5",))
     replay_out = replay_mod.replay(BAG, tmp_path / "replay", options)
 
     assert calls["train"] == [(3, 2.0, 2), (3, 2.0, 8)]
@@ -62,6 +63,7 @@ def test_node_and_replay_train_the_scene_by_one_function_into_one_metrics_sectio
     held_out = {"novel_view_reason"}
     assert set(node["scene"]) - held_out == set(replayed["scene"]) - held_out
     assert node["scene"]["novel_view"] is None and replayed["scene"]["novel_view"]["per_view"]
+    assert replayed["scene"]["novel_view"]["test_time_steps"] == 5  # --set reached the scoring
     for metrics in (node, replayed):
         assert metrics["scene"]["keyframes"] == 3 and metrics["stage_times_s"]["scene"] > 0
         assert metrics["scene"]["log"] and "train_view_psnr" in metrics["scene"]

@@ -77,6 +77,9 @@ class SessionConfig:
     scene_probe_depth: bool = field(default=False, metadata=_PARAM)
     """~/train_scene: the probe's estimated shape fills the scene's depth prior on its mask where the plane
     sweep found none (opt-in: it helps as far as that shape is right; core/scene/README.md)."""
+    scene_eval_pose_steps: int = field(default=100, metadata={"range": (0, None)})
+    """Held-out views (replays with ground truth): photometric test-time pose steps per view before scoring
+    (`NovelViewEvalConfig.test_time_steps`; 0 scores the aligned poses as they are). The scoring's main cost."""
     scene_refine_poses: bool = False
     """~/train_scene: refine the keyframe poses with the scene's losses (opt-in; the published poses stay the
     pipeline's, so live renders at them then disagree slightly with the model)."""

@@ -53,10 +53,12 @@ class SceneJob:
 
 def scene_stage_config(config: SessionConfig):
     """The scene stage's config from the session's scene_* settings."""
+    from poseprobe_ros.core.novel_view_eval import NovelViewEvalConfig
     from poseprobe_ros.core.scene.stage import SceneStageConfig
 
     return SceneStageConfig(budget_s=config.scene_budget_s, downscale=config.scene_downscale,
-                            refine_poses=config.scene_refine_poses, device=config.device)
+                            refine_poses=config.scene_refine_poses, device=config.device,
+                            evaluation=NovelViewEvalConfig(test_time_steps=config.scene_eval_pose_steps))
 
 
 def train_scene_model(posed: Posed, stage_config, log: Callable[[str], None] | None = None,
