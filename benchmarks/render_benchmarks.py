@@ -337,6 +337,17 @@ def poses_trust_coarse() -> str:
         ["bag", "69dc008: reported / rot um / trans um", "177fa53"])
 
 
+@renderer
+def poses_dtu6() -> str:
+    """DTU scan37's 6 views through replay_bag's entry point: reported views, mean and per-view rotation error."""
+    name = "results_poses_dtu6.json"
+    rows = [[r["bag"], f"{r['registered']} of {r['views']}", f(r["umeyama_rot_deg"]),
+             " / ".join(f(e) for e in r["umeyama_rot_deg_per_view"].values()), f(r["umeyama_trans_x100"]),
+             f"{r['wall_s']:.0f}"] for r in load(name)["rows"]]
+    return block((name,), table(["bag", "reported", "rot deg (mean)", "rot deg per view", "trans x100", "wall s"],
+                                rows))
+
+
 # -- trust, arm cell, latency (their scripts' own tables) -------------------------------------------------------------
 
 @renderer
