@@ -46,6 +46,7 @@ def test_results_folder_complete_with_exact_stamps(replayed):
     assert metrics["n_registered"] == len(stamps)
     for view in metrics["views"]:  # what each confidence came from, for diagnosing a confidently wrong view
         assert view["trust"]["views"] == len(stamps) and 0.97 <= view["trust"]["hull_coverage"] <= 1.0, view
+        assert 0.0 <= view["trust"]["tangency_deg"] < 3.0, view  # a reported view fits the others' silhouettes
     assert metrics["pose_errors"]["n_evaluated"] == len(stamps)  # ground truth reached the evaluation
     assert metrics["session"]["refine_steps"] == 2
     assert set(metrics["latency_s"]["first_pose"]) == set(stamps)

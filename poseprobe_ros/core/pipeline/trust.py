@@ -10,6 +10,7 @@ import numpy as np
 
 from ..config import PipelineConfig
 from ..geometry.epipolar import sampson_px
+from ..init.silhouette import worst_tangency_deg
 from ..init.trust import scene_agreement, view_confidence
 from ..init.visual_hull import HullView, hull_coverages
 from .matches import MatchCache
@@ -70,8 +71,10 @@ class ViewTrust:
             else:
                 why = f"{len(clean)} consistent views, hull coverage {coverage:.3f}, {support[k]} matches agree"
             self._trust[k] = (conf, why)
+            others = self._views.outlines([j for j in reg if j != k])
+            tangency = worst_tangency_deg(poses[k], self._views[k].silhouette, others)
             self._evidence[k] = {"views": len(clean), "hull_coverage": round(coverage, 4), "support": support[k],
-                                 "conflicts": conflicts[k],
+                                 "conflicts": conflicts[k], "tangency_deg": round(tangency, 3),
                                  "scene_pull": round(pull, 3) if pull is not None and k in pulled else None}
 
     def _probe_support(self, reg: list[int], poses: dict[int, np.ndarray]) -> dict[int, int]:
