@@ -39,6 +39,7 @@ from poseprobe_ros.synth.scene import SceneConfig  # noqa: E402
 from poseprobe_ros.synth.views import ViewConfig  # noqa: E402
 from config_overrides import apply_override  # noqa: E402
 from run_header import git_commit, run_header  # noqa: E402
+from trust_report import SHORT  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RIGHT_DEG = 2.0
@@ -172,7 +173,7 @@ def main(argv=None) -> int:
         rows = score_views(run.pipeline, bag.ground_truth)
         scenes.append({"seed": seed, **describe(capture_config), "seconds": round(time.perf_counter() - t0, 1),
                        "views": rows})
-        verdicts = " ".join(f"{r['verdict'][0].upper()}{'' if r['rot_deg'] is None else format(r['rot_deg'], '.1f')}"
+        verdicts = " ".join(f"{SHORT[r['verdict']]}{'' if r['rot_deg'] is None else format(r['rot_deg'], '.1f')}"
                             f"@{r['confidence']:.2f}" for r in rows)
         print(f"{seed} {describe(capture_config)['probe']:11s} {capture_config.scene.table_texture:10s} "
               f"{capture_config.scene.wall_style:7s} dist={int(capture_config.views.distortion)} "
