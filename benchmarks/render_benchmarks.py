@@ -376,6 +376,34 @@ def trust_heldback2() -> str:
 
 
 @renderer
+def trust_dev2() -> str:
+    return trust_report.report(RESULTS / "results_trust_dev2.json")
+
+
+@renderer
+def trust_tangency() -> str:
+    """Each registered candidate's worst silhouette tangency (evidence.tangency_deg) by its verdict, a right one
+    apart where a wrong one shares its set (its tangency is then against that view): what pnp.max_tangency_deg
+    (the take-back after adjustment) is measured against."""
+    name = "results_trust_dev2.json"
+    groups: dict[str, list[float]] = {"right": [], "right, beside a wrong view": [], "wrong": []}
+    for scene in load(name)["scenes"]:
+        beside = any(v["candidate_verdict"] == "wrong" for v in scene["views"])
+        for v in scene["views"]:
+            t = (v.get("evidence") or {}).get("tangency_deg")
+            key = {"right": "right, beside a wrong view" if beside else "right", "wrong": "wrong"}.get(v["candidate_verdict"])
+            if t is not None and key:
+                groups[key].append(t)
+    rows = []
+    for key, t in groups.items():
+        if t:
+            t = sorted(t)
+            p95 = statistics.quantiles(t, n=20, method="inclusive")[-1] if len(t) > 1 else t[0]
+            rows.append([key, len(t), f(t[0]), f(statistics.median(t)), f(p95), f(t[-1])])
+    return block((name,), table(["candidate", "views", "min deg", "median deg", "95th pct deg", "max deg"], rows))
+
+
+@renderer
 def trust_loop_overrule() -> str:
     """The loop overrule of the pull (04ec074, taken back): both held-back sets, before and with it."""
     return "\n\n".join([

@@ -4,17 +4,13 @@ the pipeline (issue 22, items 5 and 7). Whether its pinhole twin agrees within 0
 question (BENCHMARKS.md: missed)."""
 from __future__ import annotations
 
-import numpy as np
-
 from poseprobe_ros.bagio.reader import read_capture_bag
 from poseprobe_ros.core.config import PipelineConfig
-from poseprobe_ros.core.evaluation import evaluate_poses
 from poseprobe_ros.core.pipeline import estimate_capture
 from poseprobe_ros.synth.capture import CaptureConfig, make_capture, write_capture_bag
 from poseprobe_ros.synth.scene import SceneConfig
 from poseprobe_ros.synth.views import ViewConfig
-
-RIGHT_DEG = 2.0
+from per_view_verdicts import assert_right_or_refused
 
 
 def test_a_distorted_can_is_right_or_refused_per_view(tmp_path):
@@ -23,11 +19,5 @@ def test_a_distorted_can_is_right_or_refused_per_view(tmp_path):
     bag = read_capture_bag(write_capture_bag(make_capture(config), tmp_path / "can_distorted.mcap"))
     assert all(abs(f.camera.D[0]) >= 0.08 for f in bag.frames)  # the lens travels with the frames
     run = estimate_capture(bag.frames, PipelineConfig(), max_steps=0)
-    refused = [e for e in run.estimates if not e.registered]
-    assert all(e.reason and e.T_probe_camera is None for e in refused), [e.reason for e in refused]
-    registered = [(e.stamp, e.T_probe_camera) for e in run.estimates if e.registered]
     # measured when written: 3 of 3 reported, 0.48 and 0.53 deg; a change that refuses this capture must say why
-    assert len(registered) >= 2, [e.reason for e in run.estimates]
-    errors = evaluate_poses(registered, bag.ground_truth).by_alignment["pair_anchored"].rot_deg
-    assert max(errors.values()) < RIGHT_DEG, (errors, [e.reason for e in run.estimates])
-    assert all(np.isfinite(T).all() for _, T in registered)
+    assert_right_or_refused(run.estimates, bag.ground_truth, min_reported=2)

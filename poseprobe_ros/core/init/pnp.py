@@ -41,7 +41,9 @@ class PnPConfig:
     than this gives way to the other candidate, and a view still off by more after its bundle
     adjustment is taken back. Why both: adjusted right poses fit the silhouettes and poses from
     self-consistent wrong matches do not (BENCHMARKS.md, Poses: "What changed and why"), but a right PnP
-    pose can be off until it is adjusted."""
+    pose can be off until it is adjusted. Measured on the trust benchmark's development seeds 1020-1039 (final
+    poses, `evidence.tangency_deg`): right views at most 0.18 deg where no wrong view shares their set, so 3 deg
+    is about 17x the worst; wrong views that pass it measure 0.06-1.8 deg (BENCHMARKS.md, Trust)."""
 
 
 @dataclass

@@ -47,7 +47,9 @@ class TrustConfig:
     disagree about the poses and no view of the adjustment is trusted. Measured on the bundled bags and trust
     development seeds (3 or more views): right captures 1.00-1.42, wrong ones 1.03-1.28 (not caught) and 2.5-3.3
     (a gingham table matched one period off): it catches gross contradictions only. Plain probes' few matches make
-    it unstable: two right held-back captures measured 6.4 and 11.3 and were refused (BENCHMARKS.md, Trust)."""
+    it unstable: two right held-back captures measured 6.4 and 11.3 and were refused. On development seeds 1020-1039
+    (`evidence.scene_pull`): sets of right views 0.62-1.26 passed and 1.9-3.9 were held back (plain probes); sets
+    with a wrong view 0.99-1.18 passed (rich cans, a toy) and 3.1-55 were caught (BENCHMARKS.md, Trust)."""
     scene_registration: bool = True
     """A view with too few probe matches for PnP is posed from full-image matches (table and background), its
     baseline scaled by the probe, and then checked like any other."""

@@ -89,9 +89,8 @@ class PoseAdjuster:
     def _disagreement(self, index: int, others: list[int]) -> str:
         """Why the adjusted view disagrees with the other registered views ('' when it does not): its silhouette's
         epipolar tangency with theirs, then (three views or more) the visual hull of them all."""
-        # checked after the adjustment because PnP poses can be several degrees off and right. Measured (max
-        # tangency error after it): right views of the bundled bags 0.00-0.07 deg, views from wrong match sets
-        # (synth_toy_3view) 6.7 and 10 deg
+        # checked after the adjustment because PnP poses can be several degrees off and right; the threshold's
+        # measurements are in pnp.PnPConfig.max_tangency_deg
         view = self._views[index]
         worst = worst_tangency_deg(view.estimate.T_probe_camera, view.silhouette, self._views.outlines(others))
         max_deg = self.config.pnp.max_tangency_deg
