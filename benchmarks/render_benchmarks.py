@@ -381,6 +381,12 @@ def trust_dev2() -> str:
 
 
 @renderer
+def trust_no_hinge() -> str:
+    """Seeds 1020-1039 with and without the ray-to-probe hinge (bundle_adjust.ray_weight=0), tried and not adopted."""
+    return trust_report.compare(RESULTS / "results_trust_dev2.json", RESULTS / "results_trust_dev2_nohinge.json")
+
+
+@renderer
 def trust_tangency() -> str:
     """Each registered candidate's worst silhouette tangency (evidence.tangency_deg) by its verdict, a right one
     apart where a wrong one shares its set (its tangency is then against that view): what pnp.max_tangency_deg
