@@ -381,6 +381,11 @@ def trust_dev2() -> str:
 
 
 @renderer
+def trust_heldback3() -> str:
+    return trust_report.report(RESULTS / "results_trust_heldback3.json")
+
+
+@renderer
 def trust_no_hinge() -> str:
     """Seeds 1020-1039 with and without the ray-to-probe hinge (bundle_adjust.ray_weight=0), tried and not adopted."""
     return trust_report.compare(RESULTS / "results_trust_dev2.json", RESULTS / "results_trust_dev2_nohinge.json")
