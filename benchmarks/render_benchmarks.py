@@ -351,47 +351,6 @@ def poses_dtu6() -> str:
 # -- trust, arm cell, latency (their scripts' own tables) -------------------------------------------------------------
 
 @renderer
-def trust_dev() -> str:
-    return trust_report.report(RESULTS / "results_trust_dev.json")
-
-
-@renderer
-def trust_heldback() -> str:
-    return trust_report.report(RESULTS / "results_trust_heldback.json")
-
-
-@renderer
-def trust_dev_change() -> str:
-    return trust_report.compare(RESULTS / "results_trust_dev_994300f.json", RESULTS / "results_trust_dev.json")
-
-
-@renderer
-def trust_heldback_change() -> str:
-    return trust_report.compare(RESULTS / "results_trust_heldback_994300f.json", RESULTS / "results_trust_heldback.json")
-
-
-@renderer
-def trust_heldback2() -> str:
-    return trust_report.report(RESULTS / "results_trust_heldback2.json")
-
-
-@renderer
-def trust_dev2() -> str:
-    return trust_report.report(RESULTS / "results_trust_dev2.json")
-
-
-@renderer
-def trust_heldback3() -> str:
-    return trust_report.report(RESULTS / "results_trust_heldback3.json")
-
-
-@renderer
-def trust_no_hinge() -> str:
-    """Seeds 1020-1039 with and without the ray-to-probe hinge (bundle_adjust.ray_weight=0), tried and not adopted."""
-    return trust_report.compare(RESULTS / "results_trust_dev2.json", RESULTS / "results_trust_dev2_nohinge.json")
-
-
-@renderer
 def trust_tangency() -> str:
     """Each registered candidate's worst silhouette tangency (evidence.tangency_deg) by its verdict, a right one
     apart where a wrong one shares its set (its tangency is then against that view): what pnp.max_tangency_deg
@@ -734,6 +693,27 @@ def scene_depth_validity() -> str:
 for _name, _files in (("poses-replay-before-after", ("results_poses_replay_777482f.json", "results_poses_replay.json")),
                       ("poses-expected-turns", ("results_poses_replay.json", "results_poses_expected_turns.json"))):
     RENDERERS[_name] = functools.partial(poses_before_after, *_files)
+
+def _trust_report(name: str) -> str:
+    return trust_report.report(RESULTS / name)
+
+
+def _trust_compare(before: str, after: str) -> str:
+    return trust_report.compare(RESULTS / before, RESULTS / after)
+
+
+for _name, _files in (("trust-dev", ("results_trust_dev.json",)),
+                      ("trust-heldback", ("results_trust_heldback.json",)),
+                      ("trust-heldback2", ("results_trust_heldback2.json",)),
+                      ("trust-dev2", ("results_trust_dev2.json",)),
+                      ("trust-heldback3", ("results_trust_heldback3.json",))):
+    RENDERERS[_name] = functools.partial(_trust_report, *_files)
+
+for _name, _files in (("trust-dev-change", ("results_trust_dev_994300f.json", "results_trust_dev.json")),
+                      ("trust-heldback-change", ("results_trust_heldback_994300f.json", "results_trust_heldback.json")),
+                      # seeds 1020-1039 without the ray-to-probe hinge (bundle_adjust.ray_weight=0), not adopted
+                      ("trust-no-hinge", ("results_trust_dev2.json", "results_trust_dev2_nohinge.json"))):
+    RENDERERS[_name] = functools.partial(_trust_compare, *_files)
 
 for _name, _table, _file in (("arm-cell-bags", arm_cell_table, "results_arm_cell.json"),
                              ("arm-cell-unseen", arm_cell_table, "results_arm_cell_unseen.json"),
