@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import partial
-from typing import Callable
+from typing import Callable, Collection
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -65,6 +65,15 @@ class BundleAdjustConfig:
     scene_matches: bool = True
     """Also use full-image matches (the scene branch's L_GeoSce): they see far more of the field of view
     than the probe and break the rotation/translation ambiguity of a small object."""
+    local_check_from_views: int = 4
+    """From this many registered views on, the matches-only solve before a new view's joint adjustment moves only
+    the new view, against the others held. It only gives the joint adjustment (which moves every view) its start,
+    so the poses stay those of an all-views check at less cost (BENCHMARKS.md, Bundle adjustment's cost). 0: off."""
+    local_from_views: int = 0
+    """From this many registered views on, the joint adjustment after a registration moves only the new view too
+    (its pairs and silhouette tangencies), and refine() adjusts all views jointly: the incremental cost grows with
+    the views instead of their square, but the later views' PnP inliers, and so the final poses, change by up to
+    0.14 deg on DTU scan37's 6 views (BENCHMARKS.md, Bundle adjustment's cost). 0: off."""
     scene_in_incremental: bool = False
     """Use the full-image matches already in the incremental adjustment after each registration (one
     whole-image matching pass per new pair before the next view's pose), not only in refine()."""
@@ -203,18 +212,20 @@ def two_view_residuals(T_i: np.ndarray, K_i: np.ndarray, uv_i: np.ndarray, T_j: 
 class _Problem:
     """Parameter packing (se(3) deltas of the free poses) and residuals."""
 
-    def __init__(self, poses, Ks, pairs, keep, on_probe, radius, gauge, cfg, silhouettes=None):
+    def __init__(self, poses, Ks, pairs, keep, on_probe, radius, gauge, cfg, silhouettes=None, free=None):
         self.poses0, self.Ks, self.cfg = poses, Ks, cfg
         self.pairs = [_Kept(p, kp, probe, 1.0 if probe else cfg.scene_weight) for p, kp, probe in zip(pairs, keep, on_probe)]
         self.radius = radius * cfg.ray_radius_scale
         self.gauge = gauge
         sil = silhouettes or {}
         views = [k for k in sorted(poses) if sil.get(k) is not None]
-        self.sil_pairs = ([(a, b, sil[a], sil[b]) for n, a in enumerate(views) for b in views[n + 1:]]
-                          if cfg.silhouette_weight > 0 else [])
-        self.free = [k for k in sorted(poses) if k != gauge]
-        # scale gauge: the distance between the first two cameras stays as initialised (from the probe)
-        self.scale_view = self.free[0] if self.free else None
+        self.free = [k for k in sorted(poses) if k != gauge] if free is None else sorted(free)
+        moving = set(self.free)
+        self.sil_pairs = ([(a, b, sil[a], sil[b]) for n, a in enumerate(views) for b in views[n + 1:]
+                           if a in moving or b in moving] if cfg.silhouette_weight > 0 else [])
+        # scale gauge: the distance between the first two cameras stays as initialised (from the probe); with two
+        # or more views held (a local adjustment) they hold the scale
+        self.scale_view = self.free[0] if self.free and free is None else None
         self.baseline0 = (np.linalg.norm(poses[self.scale_view][:3, 3] - poses[gauge][:3, 3])
                           if self.scale_view is not None else 1.0)
         self.col = {k: 6 * n for n, k in enumerate(self.free)}
@@ -225,7 +236,7 @@ class _Problem:
         self._last = None
 
     def pose(self, x: np.ndarray, k: int) -> np.ndarray:
-        if k == self.gauge:
+        if k not in self.col:
             return self.poses0[k]
         c = self.col[k]
         return self.poses0[k] @ se3_exp_np(x[c:c + 6])
@@ -237,8 +248,8 @@ class _Problem:
         for kp in self.pairs:
             i, j = kp.pair.i, kp.pair.j
             blocks.append(((i, j), partial(self._distance, kp)))
-            if kp.probe:  # eq:inter only for rays of matches on the probe
-                blocks += [((i,), partial(self._hinge, i, kp.uv_i)), ((j,), partial(self._hinge, j, kp.uv_j))]
+            if kp.probe:  # eq:inter only for rays of matches on the probe, of the views that move
+                blocks += [((k,), partial(self._hinge, k, uv)) for k, uv in ((i, kp.uv_i), (j, kp.uv_j)) if k in self.col]
         blocks += [((a, b), partial(self._tangency, a, b, sa, sb)) for a, b, sa, sb in self.sil_pairs]
         if self.scale_view is not None:
             blocks.append(((self.scale_view, self.gauge), self._scale_prior))
@@ -302,8 +313,10 @@ class _Kept:
 def bundle_adjust(poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray], pairs: list[PairMatches], probe_radius: float,
                   config: BundleAdjustConfig | None = None,
                   scene_pairs: list[PairMatches] | None = None,
-                  silhouettes: dict[int, Silhouette] | None = None) -> BundleAdjustResult:
-    """Refine every pose but the first (the gauge); the match points are triangulated, not unknowns.
+                  silhouettes: dict[int, Silhouette] | None = None,
+                  free: Collection[int] | None = None) -> BundleAdjustResult:
+    """Refine every pose but the first (the gauge), or only the `free` ones against the others held; the match
+    points are triangulated, not unknowns.
 
     Args:
         poses: view -> initial T_probe_camera [4,4]; the smallest index is the gauge.
@@ -314,15 +327,25 @@ def bundle_adjust(poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray], pairs
             projection distance, no probe hinge or surface, no scale prior; matches whose rays
             meet at less than min_parallax_deg at the start are left out.
         silhouettes: view -> probe outline (undistorted) for the epipolar tangency term.
+        free: a local adjustment: only these views move, and only the residuals that involve one of them enter
+            (their pairs, their tangency with every view); at least two views are held, which hold the gauge
+            and the scale. The result's points are those of the pairs that entered.
     Returns:
         BundleAdjustResult.
     """
     cfg = config or BundleAdjustConfig()
-    probe_pairs = [p for p in pairs if p.i in poses and p.j in poses and len(p.uv_i) > 0]
-    extra = [p for p in (scene_pairs or []) if p.i in poses and p.j in poses and len(p.uv_i) > 0]
+    if free is not None and len(set(poses) - set(free)) < 2:
+        raise ValueError("a local bundle adjustment holds at least two views (they fix the gauge and the scale)")
+    moving = set(poses) if free is None else set(free)
+
+    def usable(p: PairMatches) -> bool:
+        return p.i in poses and p.j in poses and len(p.uv_i) > 0 and (p.i in moving or p.j in moving)
+
+    probe_pairs = [p for p in pairs if usable(p)]
+    extra = [p for p in (scene_pairs or []) if usable(p)]
     pairs = probe_pairs + extra
     on_probe = [True] * len(probe_pairs) + [False] * len(extra)
-    gauge = min(poses)
+    gauge = min(poses) if free is None else min(set(poses) - moving)
     if not pairs:
         return BundleAdjustResult(poses={k: v.copy() for k, v in poses.items()})
     keep = []
@@ -331,7 +354,7 @@ def bundle_adjust(poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray], pairs
         keep.append(np.ones(len(dx), bool) if probe else np.isfinite(dx) & np.isfinite(dy))
     x = None
     for _ in range(max(1, cfg.rounds)):
-        prob = _Problem(poses, Ks, pairs, keep, on_probe, probe_radius, gauge, cfg, silhouettes)
+        prob = _Problem(poses, Ks, pairs, keep, on_probe, probe_radius, gauge, cfg, silhouettes, free)
         x0 = np.zeros(prob.n_params) if x is None else x
         sol = least_squares(prob.residuals, x0, jac=prob.jacobian if cfg.per_view_jacobian else "2-point",
                             loss="huber", f_scale=cfg.huber_px, x_scale="jac", method="trf", max_nfev=cfg.max_nfev)
@@ -349,23 +372,26 @@ def bundle_adjust(poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray], pairs
 
 
 def probe_evidence_cost(poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray], pairs: list[PairMatches],
-                        silhouettes: dict[int, Silhouette] | None, config: BundleAdjustConfig | None = None) -> float:
+                        silhouettes: dict[int, Silhouette] | None, config: BundleAdjustConfig | None = None,
+                        free: Collection[int] | None = None) -> float:
     """How badly poses explain the probe's own evidence: the sum of min(r^2, outlier_px^2) over the probe matches'
     two-view residuals and the silhouettes' epipolar tangency (pixels), so a wrong match counts at most
-    outlier_px and the cuboid's shape does not enter."""
+    outlier_px and the cuboid's shape does not enter. With `free`, only the terms that involve one of those views."""
     cfg = config or BundleAdjustConfig()
+    moving = set(poses) if free is None else set(free)
     parts = [two_view_residuals(poses[p.i], Ks[p.i], p.uv_i, poses[p.j], Ks[p.j], p.uv_j, np.ones(len(p.uv_i)))
-             for p in pairs if p.i in poses and p.j in poses and len(p.uv_i)]
+             for p in pairs if p.i in poses and p.j in poses and len(p.uv_i) and (p.i in moving or p.j in moving)]
     views = [k for k in sorted(poses) if (silhouettes or {}).get(k) is not None]
     parts += [tangency_px(poses[a], Ks[a], silhouettes[a], poses[b], Ks[b], silhouettes[b], cfg.silhouette_weight)
-              for n, a in enumerate(views) for b in views[n + 1:]]
+              for n, a in enumerate(views) for b in views[n + 1:] if a in moving or b in moving]
     r = np.concatenate(parts) if parts else np.zeros(0)
     return float(np.minimum(r * r, cfg.outlier_px ** 2).sum())
 
 
 def adjust_with_scene_pull(poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray], pairs: list[PairMatches],
                            scene_pairs: list[PairMatches], silhouettes: dict[int, Silhouette] | None,
-                           probe_radius: float, config: BundleAdjustConfig | None = None) -> tuple[BundleAdjustResult, float]:
+                           probe_radius: float, config: BundleAdjustConfig | None = None,
+                           free: Collection[int] | None = None) -> tuple[BundleAdjustResult, float]:
     """The adjustment with the full-image matches, and the factor by which they raise the probe's own evidence
     (probe_evidence_cost) over the adjustment without them.
 
@@ -373,10 +399,10 @@ def adjust_with_scene_pull(poses: dict[int, np.ndarray], Ks: dict[int, np.ndarra
     small probe's matches leave; well above it when they contradict the probe: matches on a repeated texture agree
     with each other and with a wrong pose."""
     cfg = config or BundleAdjustConfig()
-    alone = bundle_adjust(poses, Ks, pairs, probe_radius, cfg, silhouettes=silhouettes)
-    joint = bundle_adjust(poses, Ks, pairs, probe_radius, cfg, scene_pairs=scene_pairs, silhouettes=silhouettes)
-    cost = probe_evidence_cost(alone.poses, Ks, pairs, silhouettes, cfg)
-    return joint, probe_evidence_cost(joint.poses, Ks, pairs, silhouettes, cfg) / max(cost, 1e-9)
+    alone = bundle_adjust(poses, Ks, pairs, probe_radius, cfg, silhouettes=silhouettes, free=free)
+    joint = bundle_adjust(poses, Ks, pairs, probe_radius, cfg, scene_pairs=scene_pairs, silhouettes=silhouettes, free=free)
+    cost = probe_evidence_cost(alone.poses, Ks, pairs, silhouettes, cfg, free)
+    return joint, probe_evidence_cost(joint.poses, Ks, pairs, silhouettes, cfg, free) / max(cost, 1e-9)
 
 
 def _pair_errors(T, Ks, pairs) -> tuple[list[np.ndarray], list[np.ndarray]]:

@@ -34,8 +34,10 @@ class PoseAdjuster:
         """Whether the registered views changed since the last adjustment with the full-image matches."""
         return frozenset(self._views.registered()) != self._adjusted_views
 
-    def adjust(self, with_scene: bool = True, silhouettes: bool = True) -> None:
-        """All registered poses by eq:geo-cons (optim/bundle_adjust.py).
+    def adjust(self, with_scene: bool = True, silhouettes: bool = True, only: int | None = None,
+               structure: dict[int, tuple[np.ndarray, np.ndarray]] | None = None) -> None:
+        """All registered poses by eq:geo-cons (optim/bundle_adjust.py), or only view `only` against the others held
+        (a local adjustment, whose probe points are added to `structure`, the others' points before it).
 
         Incremental steps (after each registration) use the probe matches and silhouettes only, so that first
         poses come fast; refine() adds the full-image matches (with_scene), which need a whole-image matching
@@ -46,19 +48,21 @@ class PoseAdjuster:
             return
         poses, Ks = self._views.poses(reg), self._views.intrinsics(reg)
         with_scene = with_scene and self.config.bundle_adjust.scene_matches
-        if with_scene or not self.config.bundle_adjust.scene_matches:
+        if only is None and (with_scene or not self.config.bundle_adjust.scene_matches):
             self._adjusted_views = frozenset(reg)
         scene = self._matches.scene_pairs(reg) if with_scene else []
         cfg, pairs = self.config.bundle_adjust, self._views.pair_matches()
+        free = None if only is None else [only]
         with self._timer.stage("bundle_adjust"):
             outlines = {k: self._views[k].silhouette for k in reg} if silhouettes else None
             if scene and silhouettes:
-                res, pull = adjust_with_scene_pull(poses, Ks, pairs, scene, outlines, self._shape.radius, cfg)
+                res, pull = adjust_with_scene_pull(poses, Ks, pairs, scene, outlines, self._shape.radius, cfg, free)
                 self._trust.note_scene_pull(reg, pull)
             else:
-                res = bundle_adjust(poses, Ks, pairs, self._shape.radius, cfg, scene_pairs=scene, silhouettes=outlines)
+                res = bundle_adjust(poses, Ks, pairs, self._shape.radius, cfg, scene_pairs=scene, silhouettes=outlines,
+                                    free=free)
             self._views.set_poses({k: res.poses[k] for k in reg})
-            self._structure = res.points
+            self._structure = res.points if only is None else _with_points(structure or {}, res.points)
 
     def adjust_with(self, index: int, estimate: ViewEstimate) -> None:
         """Incremental bundle adjustment with a newly registered view. The view is taken back (and every pose
@@ -70,11 +74,14 @@ class PoseAdjuster:
         self._shape.drop_refiner()
         check = view.silhouette is not None and bool(saved)
         with_scene = self.config.bundle_adjust.scene_in_incremental or view.by_scene
+        cfg = self.config.bundle_adjust
+        only = index if _local(cfg.local_from_views, len(saved) + 1) else None
         if check:
             # first on the matches alone: started from the PnP pose, the joint adjustment can bend a
             # wrong match set into agreement with the silhouettes; from the matches' own optimum it cannot
-            self.adjust(with_scene=with_scene, silhouettes=False)
-        self.adjust(with_scene=with_scene)
+            alone = index if only is not None or _local(cfg.local_check_from_views, len(saved) + 1) else None
+            self.adjust(with_scene=with_scene, silhouettes=False, only=alone, structure=state[0])
+        self.adjust(with_scene=with_scene, only=only, structure=state[0])
         if not check:
             return
         why = self._disagreement(index, list(saved))
@@ -126,3 +133,18 @@ class PoseAdjuster:
         rays = np.c_[uv, np.ones(len(uv))] @ np.linalg.inv(v.K).T @ T[:3, :3].T
         pts = np.where(ok[:, None], T[:3, 3] + depth[:, None] * rays, pts)
         return pts, hit | ok
+
+
+def _local(from_views: int, n_views: int) -> bool:
+    """Whether an adjustment after a registration moves only the new view: from `from_views` registered views on
+    (0: never), and only where it holds at least two others."""
+    return from_views > 0 and n_views >= max(from_views, 3)
+
+
+def _with_points(structure: dict[int, tuple[np.ndarray, np.ndarray]],
+                 added: dict[int, tuple[np.ndarray, np.ndarray]]) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Probe points per view: those of a local adjustment's pairs joined to the ones the held views already had."""
+    out = dict(structure)
+    for k, (uv, X) in added.items():
+        out[k] = (np.concatenate([out[k][0], uv]), np.concatenate([out[k][1], X])) if k in out else (uv, X)
+    return out

@@ -245,3 +245,27 @@ def test_probe_evidence_cost_is_lowest_near_the_truth():
     bad = [PairMatches(p.i, p.j, p.uv_i, p.uv_j + 500.0, p.confidence) for p in pairs]
     n = 4 * sum(len(p.uv_i) for p in pairs)
     assert ba.probe_evidence_cost(gt, Ks, bad, None) <= n * BundleAdjustConfig().outlier_px ** 2 + 1e-6
+
+
+def test_a_local_adjustment_moves_only_the_free_view_and_finds_it():
+    """With the other views held at the truth, a new view 3.7 deg off comes back to within the matches' noise, the
+    held views do not move, and only the residuals that involve the free view are evaluated."""
+    gt, _, Ks, pairs, scene, outlines = _problem(5)
+    rng = np.random.default_rng(11)
+    start = {k: T.copy() for k, T in gt.items()}
+    start[4] = gt[4] @ se3_exp(np.r_[rng.normal(size=3) * np.radians(2.0), rng.normal(size=3) * 0.01])
+    res = bundle_adjust(start, Ks, pairs, float(np.linalg.norm(HALF)), BundleAdjustConfig(), free=[4])
+    assert all(np.array_equal(res.poses[k], gt[k]) for k in range(4))
+    assert rotation_angle_deg(res.poses[4][:3, :3], gt[4][:3, :3]) < 0.1  # 0.03 measured (the full one: 0.02)
+    assert set(res.points) == set(range(5))  # the free view's pairs reach every held view
+    assert all(len(res.points[k][0]) < sum(len(p.uv_i) for p in pairs if k in (p.i, p.j)) for k in range(4))
+    mine = [p for p in pairs if 4 in (p.i, p.j)]  # bundle_adjust passes only these; the problem drops the rest
+    prob = ba._Problem(start, Ks, mine, [np.ones(len(p.uv_i), bool) for p in mine], [True] * len(mine),
+                       float(np.linalg.norm(HALF)), 0, BundleAdjustConfig(), outlines, free=[4])
+    assert prob.n_params == 6 and all(4 in views for views, _ in prob.blocks)
+
+
+def test_a_local_adjustment_needs_two_held_views():
+    gt, _, Ks, pairs, _, _ = _problem(3)
+    with pytest.raises(ValueError, match="at least two views"):
+        bundle_adjust(gt, Ks, pairs, 1.0, BundleAdjustConfig(), free=[1, 2])
