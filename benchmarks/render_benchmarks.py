@@ -169,6 +169,26 @@ def bundle_adjust_scaling() -> str:
 
 
 @renderer
+def local_adjustment() -> str:
+    """Per bag and setting of the incremental adjustment: its stage time, errors, and how far from `all views`."""
+    rows, files = [], ("results_local_adjustment.json", "results_local_adjustment_3view.json")
+    for r in (r for name in files for r in load(name)["rows"]):
+        for name in r["settings"]:
+            x = r[name]
+            if "error" in x:
+                rows.append([r["bag"], r["run"], name, "–", "–", f"refused: {x['error'][:80]}", "–", f(x["wall_s"], 1)])
+                continue
+            per = " / ".join(f(v) for v in (x["rot_deg_per_view"] or {}).values())
+            gap = x.get("max_rot_gap_deg")
+            rows.append([r["bag"], r["run"], name, x["registered"], f(x["stage_times_s"].get("bundle_adjust"), 1), per,
+                         "–" if gap is None else "0" if gap == 0 else f"{gap:.0e}" if gap < 0.01 else f(gap),
+                         f(x["wall_s"], 1)])
+    return block(files, table(
+        ["bag", "run", "setting", "reported", "BA stage s", "rot err per view deg", "apart from all views deg",
+         "replay s"], rows))
+
+
+@renderer
 def distortion_twins() -> str:
     """Per scene: the twins' relative-rotation differences per view pair and each capture's rotation errors."""
     def errors(values: dict) -> str:
