@@ -53,7 +53,8 @@ class SessionConfig:
     probe_frame: str = field(default="probe", metadata=_PARAM)
     """frame_id of published poses, renders' poses and the probe mesh (the probe's centre)."""
     max_refine_steps: int = field(default=30, metadata={"param": True, "range": (-1, None)})
-    """Refinement steps run after the latest keyframe arrived; 0 = none, -1 = keep refining (anytime)."""
+    """Refinement steps run after the latest keyframe arrived, at most (the cuboid fit stops earlier once it has
+    converged); 0 = none, -1 = keep refining until stopped or converged (anytime)."""
     refine_chunk_steps: int = field(default=20, metadata={"param": True, "range": (1, None)})
     """Steps per refine() call; poses and renders are re-published between chunks."""
     min_views_to_refine: int = field(default=2, metadata=_PARAM)

@@ -35,6 +35,10 @@ class GeometricRefineConfig:
     outlier_px: float = 6.0
     """Matches whose projection distance exceeds max(outlier_px, 3 x the median distance) are dropped
     (from step 5 on; earlier, a wrong cuboid makes correct matches look like outliers)."""
+    min_step_gain: float = 1e-3
+    """Refinement by yield: once a step (from step 5 on) lowers the loss by less than this fraction and a new
+    outlier pass changes no match, the fit has converged and further steps are skipped until the problem changes
+    (a new view or adjustment). 0: always run the steps asked for (BENCHMARKS.md, Refinement by yield)."""
     fit_extents: bool = True
     """Learn the cuboid's proportions when its size is unknown."""
     fit_poses: bool = True
@@ -92,6 +96,9 @@ class GeometricRefiner:
         self.active = [torch.ones(len(p.uv_i), dtype=torch.bool) for p in self.pairs]
         self._new_optimizer()
         self.n_steps = 0
+        self.converged = False
+        """The last step gained less than min_step_gain and the outliers did not change: nothing left to gain."""
+        self._last_total: float | None = None
 
     def _new_optimizer(self) -> None:
         params = ([self.xi] if self.config.fit_poses else []) + ([self.a] if self.a.requires_grad else [])
@@ -171,21 +178,29 @@ class GeometricRefiner:
 
     def reject_outliers(self) -> int:
         """Deactivate matches whose projection distance exceeds outlier_px; returns how many stay active."""
+        self._reject_outliers()
+        return int(sum(int(a.sum()) for a in self.active))
+
+    def _reject_outliers(self) -> bool:
+        """The outlier pass of reject_outliers(); whether it changed which matches are active."""
         with torch.no_grad():
             _, _, dists = self.losses()
-        n = 0
         allowed = torch.cat([d[a] for d, a in zip(dists, self.active)]) if dists else torch.zeros(0)
         allowed = allowed[allowed < 1e5]
         thr = max(self.config.outlier_px, 3.0 * float(allowed.median())) if len(allowed) else self.config.outlier_px
+        changed = False
         for k, dist in enumerate(dists):
-            self.active[k] = dist < thr
-            n += int(self.active[k].sum())
-        self._new_optimizer()  # the objective changed: old curvature pairs no longer apply
-        return n
+            active = dist < thr
+            changed |= not torch.equal(active, self.active[k])
+            self.active[k] = active
+        if changed:
+            self._new_optimizer()  # the objective changed: old curvature pairs no longer apply
+        return changed
 
     def step(self) -> dict[str, float]:
         """One L-BFGS round (lbfgs_iters iterations); returns the loss terms after it."""
         if not self.pairs or self.opt is None:
+            self.converged = True  # nothing to fit
             return {"geo_dis": 0.0, "ray_dis": 0.0, "total": 0.0}
 
         def closure():
@@ -196,9 +211,17 @@ class GeometricRefiner:
 
         self.opt.step(closure)
         self.n_steps += 1
-        if self.n_steps % 5 == 0:
-            self.reject_outliers()
         with torch.no_grad():
-            _, terms, _ = self.losses()
+            total, terms, _ = self.losses()
+        last, self._last_total = self._last_total, float(total)
+        gain = 1.0 if last is None else (last - float(total)) / max(abs(last), 1e-12)
+        stalled = self.config.min_step_gain > 0 and self.n_steps >= 5 and gain < self.config.min_step_gain
+        if self.n_steps % 5 == 0 or stalled:
+            changed = self._reject_outliers()
+            self.converged = stalled and not changed
+            if changed:
+                with torch.no_grad():
+                    total, terms, _ = self.losses()
+                self._last_total = float(total)
         terms["active_matches"] = float(sum(int(a.sum()) for a in self.active))
         return terms

@@ -130,7 +130,8 @@ class PoseProbePipeline:
 
         Bundle adjustment of every registered pose with the full-image matches (when the view set
         changed since the last one), then steps of the cuboid fit (the probe's proportions, used for
-        lifting and the mesh).
+        lifting and the mesh) until it converges (GeometricRefineConfig.min_step_gain): a converged fit makes
+        no further step until the view set changes.
 
         Checks should_stop() before every step; on_progress(estimates, losses) after every step.
         """
@@ -147,6 +148,8 @@ class PoseProbePipeline:
                 terms = self._shape.step()
             if on_progress is not None:
                 on_progress(self.estimates(), terms)
+            if not self._shape.ready_to_refine():  # converged: the rest of the steps would gain nothing
+                break
 
     # -- outputs --------------------------------------------------------------------------
     def probe_mesh(self, resolution: int = 96) -> tuple[np.ndarray, np.ndarray]:

@@ -71,10 +71,11 @@ class ProbeShape:
         self._refiner = None
 
     def ready_to_refine(self) -> bool:
-        """Builds the cuboid fit from the registered views when there is none; False while fewer than two."""
+        """Builds the cuboid fit from the registered views when there is none; False while fewer than two, or
+        once the fit has converged (until the problem changes: drop_refiner())."""
         if self._refiner is None:
             self._refiner = self._build_refiner()
-        return self._refiner is not None
+        return self._refiner is not None and not self._refiner.converged
 
     def _build_refiner(self) -> GeometricRefiner | None:
         reg = self._views.registered()
