@@ -189,6 +189,28 @@ def local_adjustment() -> str:
 
 
 @renderer
+def refine_yield() -> str:
+    """The bundled bags through replay() with every refinement step run and with the cuboid fit stopping once it
+    converges: the refine stage's seconds, the replay's, the mean rotation error and the largest per-view change."""
+    files = ("results_poses_refine_all_steps.json", "results_poses_refine_yield.json")
+    before, after = (by_bag(load(n)["rows"]) for n in files)
+    rows = []
+    for bag, a in before.items():
+        b = after.get(bag)
+        if b is None or "error" in a or "error" in b:
+            rows.append([bag, "–", "–", "–", "–", "–"])
+            continue
+        per_a, per_b = a["umeyama_rot_deg_per_view"] or {}, b["umeyama_rot_deg_per_view"] or {}
+        moved = max((abs(per_a[k] - per_b[k]) for k in per_a if k in per_b), default=None)
+        rows.append([bag, f"{a['registered']} / {b['registered']}",
+                     f"{f(a['stage_times_s'].get('refine'), 1)} / {f(b['stage_times_s'].get('refine'), 1)}",
+                     f"{f(a['wall_s'], 0)} / {f(b['wall_s'], 0)}",
+                     f"{f(a['umeyama_rot_deg'], 3)} / {f(b['umeyama_rot_deg'], 3)}", f(moved, 3)])
+    return block(files, table(["bag", "reported", "refine stage s", "replay s", "rot err deg (mean)",
+                               "largest per-view change deg"], rows))
+
+
+@renderer
 def distortion_twins() -> str:
     """Per scene: the twins' relative-rotation differences per view pair and each capture's rotation errors."""
     def errors(values: dict) -> str:
