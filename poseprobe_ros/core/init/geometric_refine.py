@@ -176,13 +176,9 @@ class GeometricRefiner:
         total = geo + self.config.ray_weight * ray
         return total, {"geo_dis": float(geo.detach()), "ray_dis": float(ray.detach()), "total": float(total.detach())}, dists
 
-    def reject_outliers(self) -> int:
-        """Deactivate matches whose projection distance exceeds outlier_px; returns how many stay active."""
-        self._reject_outliers()
-        return int(sum(int(a.sum()) for a in self.active))
-
     def _reject_outliers(self) -> bool:
-        """The outlier pass of reject_outliers(); whether it changed which matches are active."""
+        """Deactivate matches whose projection distance exceeds max(outlier_px, 3 x the median); whether that
+        changed which matches are active."""
         with torch.no_grad():
             _, _, dists = self.losses()
         allowed = torch.cat([d[a] for d, a in zip(dists, self.active)]) if dists else torch.zeros(0)
