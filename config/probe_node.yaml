@@ -7,7 +7,7 @@ probe_node:
     device: "cpu"  # Torch device of the pipeline: 'cpu' or 'cuda'. Fixed at start-up.
     accept_confidence: 0.9  # A keyframe's pose is published only at this confidence or above (core/init/trust.py). Fixed at start-up.
     probe_frame: "probe"  # frame_id of published poses, renders' poses and the probe mesh (the probe's centre).
-    max_refine_steps: 30  # Refinement steps run after the latest keyframe arrived; 0 = none, -1 = keep refining (anytime).
+    max_refine_steps: 30  # Refinement steps run after the latest keyframe arrived, at most (the cuboid fit stops earlier once it has converged); 0 = none, -1 = keep refining until stopped or converged (anytime).
     refine_chunk_steps: 20  # Steps per refine() call; poses and renders are re-published between chunks.
     min_views_to_refine: 2  # Registered keyframes needed before joint refinement starts.
     queue_size: 2  # Paired frames waiting for the worker in stream mode (bounded; oldest dropped).
