@@ -337,12 +337,8 @@ def bundle_adjust(poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray], pairs
     if free is not None and len(set(poses) - set(free)) < 2:
         raise ValueError("a local bundle adjustment holds at least two views (they fix the gauge and the scale)")
     moving = set(poses) if free is None else set(free)
-
-    def usable(p: PairMatches) -> bool:
-        return p.i in poses and p.j in poses and len(p.uv_i) > 0 and (p.i in moving or p.j in moving)
-
-    probe_pairs = [p for p in pairs if usable(p)]
-    extra = [p for p in (scene_pairs or []) if usable(p)]
+    probe_pairs = [p for p in pairs if _enters(p, poses, moving)]
+    extra = [p for p in (scene_pairs or []) if _enters(p, poses, moving)]
     pairs = probe_pairs + extra
     on_probe = [True] * len(probe_pairs) + [False] * len(extra)
     gauge = min(poses) if free is None else min(set(poses) - moving)
@@ -371,6 +367,11 @@ def bundle_adjust(poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray], pairs
     return _result(T, Ks, pairs[:n], new_keep[:n], res_px[:n])
 
 
+def _enters(p: PairMatches, poses: dict[int, np.ndarray], moving: set[int]) -> bool:
+    """Whether a pair's matches enter an adjustment: both views posed, some matches, and one of its views moves."""
+    return p.i in poses and p.j in poses and len(p.uv_i) > 0 and (p.i in moving or p.j in moving)
+
+
 def probe_evidence_cost(poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray], pairs: list[PairMatches],
                         silhouettes: dict[int, Silhouette] | None, config: BundleAdjustConfig | None = None,
                         free: Collection[int] | None = None) -> float:
@@ -380,7 +381,7 @@ def probe_evidence_cost(poses: dict[int, np.ndarray], Ks: dict[int, np.ndarray],
     cfg = config or BundleAdjustConfig()
     moving = set(poses) if free is None else set(free)
     parts = [two_view_residuals(poses[p.i], Ks[p.i], p.uv_i, poses[p.j], Ks[p.j], p.uv_j, np.ones(len(p.uv_i)))
-             for p in pairs if p.i in poses and p.j in poses and len(p.uv_i) and (p.i in moving or p.j in moving)]
+             for p in pairs if _enters(p, poses, moving)]
     views = [k for k in sorted(poses) if (silhouettes or {}).get(k) is not None]
     parts += [tangency_px(poses[a], Ks[a], silhouettes[a], poses[b], Ks[b], silhouettes[b], cfg.silhouette_weight)
               for n, a in enumerate(views) for b in views[n + 1:] if a in moving or b in moving]

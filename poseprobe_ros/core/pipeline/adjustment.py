@@ -73,13 +73,14 @@ class PoseAdjuster:
         view.estimate = estimate
         self._shape.drop_refiner()
         check = view.silhouette is not None and bool(saved)
-        with_scene = self.config.bundle_adjust.scene_in_incremental or view.by_scene
         cfg = self.config.bundle_adjust
-        only = index if _local(cfg.local_from_views, len(saved) + 1) else None
+        with_scene = cfg.scene_in_incremental or view.by_scene
+        n_views = len(saved) + 1
+        only = index if _local(cfg.local_from_views, n_views) else None
         if check:
             # first on the matches alone: started from the PnP pose, the joint adjustment can bend a
             # wrong match set into agreement with the silhouettes; from the matches' own optimum it cannot
-            alone = index if only is not None or _local(cfg.local_check_from_views, len(saved) + 1) else None
+            alone = index if only is not None or _local(cfg.local_check_from_views, n_views) else None
             self.adjust(with_scene=with_scene, silhouettes=False, only=alone, structure=state[0])
         self.adjust(with_scene=with_scene, only=only, structure=state[0])
         if not check:
