@@ -3,13 +3,14 @@ beside OpenCV's closed forms (calibrateHandEye Park, calibrateRobotWorldHandEye)
 
 Usage:
     .venv/bin/python benchmarks/arm_cell.py [--fresh 41:box:3:0,42:can:3:50,...] [--bags BAG ...]
-        [--bags-dir DIR] [--work-dir DIR] [--reuse-runs] [--out benchmarks/results_arm_cell.json]
+        [--bags-dir DIR] [--work-dir DIR] [--reuse-runs] [--checkout DIR] [--out benchmarks/results_arm_cell.json]
     .venv/bin/python benchmarks/arm_cell.py --report [benchmarks/results_arm_cell.json]
 
 `--fresh` lists SEED:KIND:VIEWS:RATE_HZ arm bags made by `poseprobe_ros.synth.arm_cli` (RATE_HZ 0: one flange
 pose per image at its exact stamp; > 0: a stream) and cached in --bags-dir; `--bags` adds existing arm bags
 (e.g. /work/shared/bags/synth_box_arm3.mcap) with their `<stem>_arm.json` truth. Everything is scored in the
-base frame, in metres, with no alignment of any kind. The true scale (metres per probe unit) is the least-squares
+base frame, in metres, with no alignment of any kind. `--checkout` replays with another checkout of the package
+(a git worktree of an earlier commit, say) to compare two commits on the same bags. The true scale (metres per probe unit) is the least-squares
 ratio of the true camera-to-camera distances over the same distances in poses_tum.txt; the OpenCV baselines get
 the package's vision poses scaled with it (their "true scale given" advantage).
 """
@@ -170,9 +171,9 @@ def opencv_baselines(track: FlangeTrack, vision: dict[str, np.ndarray], scale: f
     return {"n_views": len(keys), "X": out, "cameras": cameras}
 
 
-def run_replay(bag: Path, out: Path, reuse: bool) -> float | None:
-    """replay_bag BAG --out OUT as a subprocess (the product path); its wall seconds (with --reuse-runs, those
-    the earlier replay recorded in OUT.seconds, None when there is no such file)."""
+def run_replay(bag: Path, out: Path, reuse: bool, checkout: Path = ROOT) -> float | None:
+    """replay_bag BAG --out OUT as a subprocess (the product path, from `checkout`); its wall seconds (with
+    --reuse-runs, those the earlier replay recorded in OUT.seconds, None when there is no such file)."""
     stamp_file = out.with_suffix(".seconds")
     if reuse and (out / "metrics.json").is_file():
         return float(stamp_file.read_text()) if stamp_file.is_file() else None
@@ -180,7 +181,8 @@ def run_replay(bag: Path, out: Path, reuse: bool) -> float | None:
     t0 = time.perf_counter()
     with open(out.with_suffix(".log"), "w") as log:
         subprocess.run([PYTHON, "-m", "poseprobe_ros.replay", str(bag), "--out", str(out), "--no-progress"],
-                       cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "HF_HUB_OFFLINE": "1"})
+                       cwd=checkout, stdout=log, stderr=subprocess.STDOUT,
+                       env={**os.environ, "HF_HUB_OFFLINE": "1", "PYTHONPATH": str(checkout)})
     seconds = round(time.perf_counter() - t0, 1)
     stamp_file.write_text(f"{seconds}\n")
     return seconds
@@ -194,7 +196,8 @@ def package_scores(out: Path, truth: dict, scale: float | None) -> dict:
     he = json.loads(he_path.read_text()) if he_path.is_file() else {}
     X = np.array(he["T_flange_camera"]) if he.get("T_flange_camera") is not None else None
     row = {"arm_ok": arm.get("ok"), "arm_reason": arm.get("reason"),
-           "arm_s": metrics.get("stage_times_s", {}).get("arm_cell"), **x_errors(X, truth["X"]),
+           "arm_s": metrics.get("stage_times_s", {}).get("arm_cell"),
+           "bundle_adjust_s": metrics.get("stage_times_s", {}).get("bundle_adjust"), **x_errors(X, truth["X"]),
            **centre_errors(read_poses(out / "poses_base_tum.txt"), truth["T_base_camera"])}
     probe = he.get("T_base_probe")
     row["probe_mm"] = (round(float(np.linalg.norm(np.array(probe)[:3, 3] - truth["probe_centre"])) * 1e3, 3)
@@ -257,19 +260,34 @@ def markdown_table(results: dict) -> str:
     return "\n".join(lines)
 
 
+def _paired(before: dict, after: dict) -> list[tuple[str, dict, dict]]:
+    """(bag, package row before, package row after) for the bags both runs scored, in the later run's order."""
+    earlier = {r["bag"]: r["package"] for r in before["bags"]}
+    return [(r["bag"], earlier[r["bag"]], r["package"]) for r in after["bags"] if r["bag"] in earlier]
+
+
 def probe_centre_table(before: dict, after: dict) -> str:
     """Per bag in both runs: the probe centre's error before and after, the hand-eye's translation error beside it
     (the cameras' shared error moves the probe too), and how the later run found the centre."""
-    earlier = {r["bag"]: r["package"] for r in before["bags"]}
     lines = ["| bag | probe mm before | probe mm after | X mm before / after | centre found from (after) |",
              "|" + "---|" * 5]
-    for r in after["bags"]:
-        b, a = earlier.get(r["bag"]), r["package"]
-        if b is None:
-            continue
-        lines.append(f"| {r['bag']} | {_f(b['probe_mm'], '.1f')} | {_f(a['probe_mm'], '.1f')} | "
+    for bag, b, a in _paired(before, after):
+        lines.append(f"| {bag} | {_f(b['probe_mm'], '.1f')} | {_f(a['probe_mm'], '.1f')} | "
                      f"{_f(b['X_trans_mm'], '.1f')} / {_f(a['X_trans_mm'], '.1f')} | "
                      f"{a['probe_centre_from'] or ('refused' if not a['arm_ok'] else '-')} |")
+    return "\n".join(lines)
+
+
+def commits_table(before: dict, after: dict) -> str:
+    """Per bag in two runs (two commits, the same bags): the arm stage's and the bundle adjustment's seconds, and
+    each run's hand-eye error."""
+    lines = [f"| bag | arm s {before['commit']} | arm s {after['commit']} | bundle adjustment s {before['commit']} | "
+             f"bundle adjustment s {after['commit']} | X deg / mm before | X deg / mm after |", "|" + "---|" * 7]
+    for bag, b, a in _paired(before, after):
+        lines.append(f"| {bag} | {_f(b['arm_s'], '.2f')} | {_f(a['arm_s'], '.2f')} | "
+                     f"{_f(b.get('bundle_adjust_s'), '.1f')} | {_f(a.get('bundle_adjust_s'), '.1f')} | "
+                     f"{_f(b['X_rot_deg'], '.3f')} / {_f(b['X_trans_mm'], '.2f')} | "
+                     f"{_f(a['X_rot_deg'], '.3f')} / {_f(a['X_trans_mm'], '.2f')} |")
     return "\n".join(lines)
 
 
@@ -280,6 +298,7 @@ def main(argv=None) -> int:
     ap.add_argument("--bags-dir", type=Path, default=Path("/tmp/arm_cell_bags"), help="cache of the fresh bags")
     ap.add_argument("--work-dir", type=Path, default=Path("/tmp/arm_cell_runs"), help="replay_bag output folders")
     ap.add_argument("--reuse-runs", action="store_true", help="score existing output folders instead of replaying")
+    ap.add_argument("--checkout", type=Path, default=ROOT, help="the package checkout that replays")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results_arm_cell.json")
     ap.add_argument("--report", nargs="?", const=ROOT / "benchmarks" / "results_arm_cell.json", type=Path,
                     help="print the markdown table of a results JSON and exit")
@@ -287,14 +306,14 @@ def main(argv=None) -> int:
     if args.report is not None:
         print(markdown_table(json.loads(args.report.read_text())))
         return 0
-    header, commit, t_start = run_header(load=True), git_commit(), time.perf_counter()
+    header, commit, t_start = run_header(load=True), git_commit(args.checkout), time.perf_counter()
     args.bags_dir.mkdir(parents=True, exist_ok=True)
     specs = parse_fresh(args.fresh)
     bags = [fresh_bag(s, args.bags_dir) for s in specs] + list(args.bags)
     rows = []
     for bag in bags:
         out = args.work_dir / bag.stem
-        seconds = run_replay(bag, out, args.reuse_runs)
+        seconds = run_replay(bag, out, args.reuse_runs, args.checkout)
         rows.append(score_bag(bag, out, seconds))
         p = rows[-1]["package"]
         print(f"{bag.name}: ok={p['arm_ok']} X {p['X_rot_deg']} deg / {p['X_trans_mm']} mm, cameras "

@@ -19,7 +19,8 @@ from scipy.spatial.transform import Rotation
 
 from ..init.geometric_refine import PairMatches
 from ..init.silhouette import Silhouette
-from ..optim.bundle_adjust import FD_STEP, se3_exp_np, so3_log_np, tangency_px, two_view_residuals
+from ..optim.block_jacobian import FD_STEP, block_derivatives, increment_of, se3_exp_np
+from ..optim.bundle_adjust import so3_log_np, tangency_px, two_view_residuals
 from ..init.visual_hull import HullView
 from .hand_eye import HandEyeStart, closed_form, motion_problem, scaled
 from .probe_centre import probe_centre
@@ -165,8 +166,8 @@ class _Problem:
 
     The residuals are blocks over the views' probe-frame poses P_k (matches and tangencies of a pair, the vision
     prior of a view) followed by the arm and scale priors, which are linear in the parameters. The Jacobian
-    chains each block's finite differences in its own views' poses with the poses' in the parameters: about
-    two block evaluations per view and direction instead of one full evaluation per parameter."""
+    chains each block's finite differences in its own views' poses (block_jacobian.py: a pair's from one of its
+    poses) with the poses' in the parameters, instead of one full evaluation per parameter."""
 
     def __init__(self, views, fit, start, pairs, scene_pairs, cfg, scale_prior):
         self.views, self.fit, self.start, self.cfg, self.scale_prior = views, fit, start, cfg, scale_prior
@@ -182,11 +183,11 @@ class _Problem:
         self.sil_pairs = [(a, b) for n, a in enumerate(with_sil) for b in with_sil[n + 1:]]
         self.arm_w = np.r_[np.full(3, 1.0 / np.radians(cfg.arm_rot_sigma_deg)),
                            np.full(3, 1000.0 / cfg.arm_trans_sigma_mm)]
-        robust = [((p.i, p.j), partial(self._distance, p, w)) for p, w in self.pairs]
-        robust += [((a, b), partial(self._tangency, a, b)) for a, b in self.sil_pairs]
-        robust += [((k,), partial(self._vision_prior, k)) for k in fit]
-        self.blocks = [(vs, partial(self._robustly, fn)) for vs, fn in robust]
-        self._of_view = {k: [n for n, (vs, _) in enumerate(self.blocks) if k in vs] for k in fit}
+        robust = [((p.i, p.j), partial(self._distance, p, w), True) for p, w in self.pairs]
+        robust += [((a, b), partial(self._tangency, a, b), True) for a, b in self.sil_pairs]
+        robust += [((k,), partial(self._vision_prior, k), False) for k in fit]
+        self.blocks = [(vs, partial(self._robustly, fn), relative) for vs, fn, relative in robust]
+        """(views, residual function, whether it sees only the views' relative pose)"""
         self._prior_jac = self._linear_prior_jacobian()
         self._last = None
 
@@ -207,7 +208,7 @@ class _Problem:
 
     def residuals(self, x):
         P = self.poses_at(x)
-        parts = [fn(P) for _, fn in self.blocks]
+        parts = [fn(P) for _, fn, _ in self.blocks]
         self._last = (x.copy(), P, parts)  # the solver asks for the Jacobian where it last evaluated
         return np.concatenate(parts + [self._linear_priors(x)])
 
@@ -218,16 +219,10 @@ class _Problem:
         start = np.cumsum([0] + [len(r) for r in r0])
         J = np.zeros((start[-1] + len(self._prior_jac), self.n_params))
         J[start[-1]:] = self._prior_jac
-        for k, dP in self._pose_jacobians(x, P).items():
-            d_block = {n: np.zeros((len(r0[n]), 6)) for n in self._of_view[k]}
-            for d in range(6):
-                step = np.zeros(6)
-                step[d] = FD_STEP
-                P1 = {**P, k: P[k] @ se3_exp_np(step)}
-                for n in self._of_view[k]:
-                    d_block[n][:, d] = (self.blocks[n][1](P1) - r0[n]) / FD_STEP
-            for n, D in d_block.items():
-                J[start[n]:start[n + 1]] += D @ dP
+        dP = self._pose_jacobians(x, P)
+        for n, (views, fn, relative) in enumerate(self.blocks):
+            for k, D in block_derivatives(fn, P, r0[n], views, relative).items():
+                J[start[n]:start[n + 1]] += D @ dP[k]
         return J
 
     def _pose_jacobians(self, x, P) -> dict[int, np.ndarray]:
@@ -240,9 +235,7 @@ class _Problem:
             own = [k for k, c0 in self.col.items() if c0 <= c < c0 + 6]
             P1 = self.poses_at(x1)
             for k in (own if c >= 13 else self.fit):
-                D = np.linalg.solve(P[k], P1[k])  # I + hat(delta) for the small step
-                out[k][:, c] = np.r_[0.5 * (D[2, 1] - D[1, 2]), 0.5 * (D[0, 2] - D[2, 0]), 0.5 * (D[1, 0] - D[0, 1]),
-                                     D[:3, 3]] / (x1[c] - x[c])
+                out[k][:, c] = increment_of(P[k], P1[k]) / (x1[c] - x[c])
         return out
 
     def _linear_priors(self, x):

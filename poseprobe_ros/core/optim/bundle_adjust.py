@@ -31,8 +31,8 @@ from scipy.spatial.transform import Rotation
 
 from ..init.geometric_refine import PairMatches
 from ..init.silhouette import Silhouette, tangency_residuals
+from .block_jacobian import FD_STEP, block_derivatives, increment_of, se3_exp_np
 
-FD_STEP = float(np.finfo(float).eps) ** 0.5  # scipy's relative step for 2-point differences
 
 
 @dataclass
@@ -115,23 +115,6 @@ def _normalised(K: np.ndarray, uv: np.ndarray) -> np.ndarray:
 def _rays(T: np.ndarray, K: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """Ray directions [N,3] in the probe frame, scaled so that depth (camera z) 1 lies at dir."""
     return _normalised(K, uv) @ T[:3, :3].T
-
-
-def se3_exp_np(xi: np.ndarray) -> np.ndarray:
-    """se3_exp of one 6-vector (rotation first) in plain numpy: the residuals call it thousands of times."""
-    w, rho = xi[:3], xi[3:]
-    th2 = float(w @ w)
-    W = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
-    if th2 < 1e-8:
-        A, B, C = 1 - th2 / 6, 0.5 - th2 / 24, 1 / 6 - th2 / 120
-    else:
-        th = np.sqrt(th2)
-        A, B, C = np.sin(th) / th, (1 - np.cos(th)) / th2, (th - np.sin(th)) / (th2 * th)
-    WW = W @ W
-    T = np.eye(4)
-    T[:3, :3] = np.eye(3) + A * W + B * WW
-    T[:3, 3] = (np.eye(3) + B * W + C * WW) @ rho
-    return T
 
 
 def so3_log_np(R: np.ndarray) -> np.ndarray:
@@ -232,7 +215,6 @@ class _Problem:
         self.n_pose = 6 * len(self.free)
         self.n_params = self.n_pose
         self.blocks = self._blocks()
-        self._of_view = {k: [n for n, (views, _) in enumerate(self.blocks) if k in views] for k in self.free}
         self._last = None
 
     def pose(self, x: np.ndarray, k: int) -> np.ndarray:
@@ -241,43 +223,53 @@ class _Problem:
         c = self.col[k]
         return self.poses0[k] @ se3_exp_np(x[c:c + 6])
 
-    def _blocks(self) -> list[tuple[tuple[int, ...], Callable[[dict[int, np.ndarray]], np.ndarray]]]:
-        """The residuals as blocks, in their order, each with the views it depends on: a view's Jacobian
-        columns are non-zero only in its blocks."""
+    def _blocks(self) -> list[tuple[tuple[int, ...], Callable[[dict[int, np.ndarray]], np.ndarray], bool]]:
+        """The residuals as blocks, in their order, each with the views it depends on (a view's Jacobian columns
+        are non-zero only in its blocks) and whether it sees only their relative pose."""
         blocks = []
         for kp in self.pairs:
             i, j = kp.pair.i, kp.pair.j
-            blocks.append(((i, j), partial(self._distance, kp)))
+            blocks.append(((i, j), partial(self._distance, kp), True))
             if kp.probe:  # eq:inter only for rays of matches on the probe, of the views that move
-                blocks += [((k,), partial(self._hinge, k, uv)) for k, uv in ((i, kp.uv_i), (j, kp.uv_j)) if k in self.col]
-        blocks += [((a, b), partial(self._tangency, a, b, sa, sb)) for a, b, sa, sb in self.sil_pairs]
+                blocks += [((k,), partial(self._hinge, k, uv), False) for k, uv in ((i, kp.uv_i), (j, kp.uv_j))
+                           if k in self.col]
+        blocks += [((a, b), partial(self._tangency, a, b, sa, sb), True) for a, b, sa, sb in self.sil_pairs]
         if self.scale_view is not None:
-            blocks.append(((self.scale_view, self.gauge), self._scale_prior))
+            blocks.append(((self.scale_view, self.gauge), self._scale_prior, True))
         return blocks
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
         T = {k: self.pose(x, k) for k in self.poses0}
-        parts = [fn(T) for _, fn in self.blocks]
+        parts = [fn(T) for _, fn, _ in self.blocks]
         self._last = (x.copy(), T, parts)  # the solver asks for the Jacobian where it last evaluated
         return np.concatenate(parts)
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
-        """scipy's 2-point finite differences (same steps, same values), each view's 6 columns from its own
-        blocks only: a Jacobian costs about two residual evaluations per pair, not one per parameter."""
+        """Forward differences block by block (block_jacobian.py) in the poses' increments, chained with the
+        increments' derivatives in x: each block is evaluated six times per moving view, or six in all where it
+        sees only a relative pose."""
         if self._last is None or not np.array_equal(self._last[0], x):
             self.residuals(x)
         _, T, r0 = self._last
         start = np.cumsum([0] + [len(r) for r in r0])
         J = np.zeros((start[-1], self.n_params))
-        h = FD_STEP * np.where(x >= 0, 1.0, -1.0) * np.maximum(1.0, np.abs(x))
-        for k, c0 in self.col.items():
-            for c in range(c0, c0 + 6):
-                x1 = x.copy()
-                x1[c] = x[c] + h[c]
-                T1 = {**T, k: self.pose(x1, k)}
-                for n in self._of_view[k]:
-                    J[start[n]:start[n + 1], c] = (self.blocks[n][1](T1) - r0[n]) / (x1[c] - x[c])
+        dxi = {k: self._increment_jacobian(x, k, T[k]) for k in self.col}
+        for n, (views, fn, relative) in enumerate(self.blocks):
+            moving = [k for k in views if k in self.col]
+            for k, D in block_derivatives(fn, T, r0[n], moving, relative).items():
+                c = self.col[k]
+                J[start[n]:start[n + 1], c:c + 6] = D @ dxi[k]
         return J
+
+    def _increment_jacobian(self, x: np.ndarray, k: int, T_k: np.ndarray) -> np.ndarray:
+        """d (right increment of view k's pose) / d x[its 6 columns], by scipy's forward steps."""
+        c0 = self.col[k]
+        out = np.zeros((6, 6))
+        for d in range(6):
+            x1 = x.copy()
+            x1[c0 + d] += FD_STEP * (1.0 if x[c0 + d] >= 0 else -1.0) * max(1.0, abs(x[c0 + d]))
+            out[:, d] = increment_of(T_k, self.pose(x1, k)) / (x1[c0 + d] - x[c0 + d])
+        return out
 
     def _distance(self, kp: _Kept, T: dict[int, np.ndarray]) -> np.ndarray:
         i, j = kp.pair.i, kp.pair.j

@@ -167,13 +167,15 @@ def _internal(start, Ks, pairs, scene, outlines, cfg):
                        0, cfg, outlines)
 
 
-def test_per_view_jacobian_is_scipys_finite_differences():
-    """Each view's columns from its own residual blocks equal scipy's 2-point differences over all residuals."""
+def test_per_view_jacobian_is_the_residuals_derivative():
+    """The block-wise Jacobian (pairs' columns from one view and the adjoint) matches central differences over all
+    residuals as closely as scipy's own forward differences do."""
     _, start, Ks, pairs, scene, outlines = _problem(4)
     prob = _internal(start, Ks, pairs, scene, outlines, BundleAdjustConfig())
     x = np.random.default_rng(0).normal(size=prob.n_params) * 1e-3
-    ref = approx_derivative(prob.residuals, x, method="2-point")
-    assert np.abs(prob.jacobian(x) - ref).max() <= 1e-9 * max(1.0, np.abs(ref).max())
+    ref = approx_derivative(prob.residuals, x, method="3-point")
+    scipy_gap = np.abs(approx_derivative(prob.residuals, x, method="2-point") - ref).max()
+    assert np.abs(prob.jacobian(x) - ref).max() <= max(2.0 * scipy_gap, 1e-9 * np.abs(ref).max())
 
 
 def test_per_view_jacobian_reaches_the_reference_solvers_poses():
@@ -262,7 +264,7 @@ def test_a_local_adjustment_moves_only_the_free_view_and_finds_it():
     mine = [p for p in pairs if 4 in (p.i, p.j)]  # bundle_adjust passes only these; the problem drops the rest
     prob = ba._Problem(start, Ks, mine, [np.ones(len(p.uv_i), bool) for p in mine], [True] * len(mine),
                        float(np.linalg.norm(HALF)), 0, BundleAdjustConfig(), outlines, free=[4])
-    assert prob.n_params == 6 and all(4 in views for views, _ in prob.blocks)
+    assert prob.n_params == 6 and all(4 in views for views, _, _ in prob.blocks)
 
 
 def test_a_local_adjustment_needs_two_held_views():
