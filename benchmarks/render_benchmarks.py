@@ -440,6 +440,15 @@ def arm_cell_table(name: str) -> str:
 
 
 @renderer
+def arm_cell_block_jacobian() -> str:
+    """The arm stage and the bundle adjustment before (e6399c3) and with a pair block's Jacobian from one view (123ad66)."""
+    import arm_cell
+
+    before, after = "results_arm_cell_jacobian_base.json", "results_arm_cell_jacobian.json"
+    return block((before, after), arm_cell.commits_table(load(before), load(after)))
+
+
+@renderer
 def arm_cell_probe_centre() -> str:
     """The probe centre's error before (a07c7cd: the hull's centroid) and after (393642d: the frontier points)."""
     import arm_cell
