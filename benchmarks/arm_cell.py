@@ -113,11 +113,14 @@ def true_scale(vision: dict[str, np.ndarray], truth: dict[str, np.ndarray]) -> f
 
 
 def x_errors(X: np.ndarray | None, X_true: np.ndarray) -> dict:
-    """Hand-eye rotation (deg) and translation (mm) errors; None fields without an estimate."""
+    """Hand-eye rotation (deg) and translation (mm) errors, and the translation error along the true camera's
+    optical axis (mm, signed): the direction in which keyframes seen from one distance leave it undetermined."""
     if X is None:
-        return {"X_rot_deg": None, "X_trans_mm": None}
+        return {"X_rot_deg": None, "X_trans_mm": None, "X_axis_mm": None}
+    gap = X[:3, 3] - X_true[:3, 3]
     return {"X_rot_deg": round(rotation_angle_deg(X[:3, :3], X_true[:3, :3]), 4),
-            "X_trans_mm": round(float(np.linalg.norm(X[:3, 3] - X_true[:3, 3])) * 1e3, 3)}
+            "X_trans_mm": round(float(np.linalg.norm(gap)) * 1e3, 3),
+            "X_axis_mm": round(float(X_true[:3, 2] @ gap) * 1e3, 3)}
 
 
 def centre_errors(T_base_camera: dict[str, np.ndarray], truth: dict[str, np.ndarray]) -> dict:
@@ -205,7 +208,8 @@ def package_scores(out: Path, truth: dict, scale: float | None) -> dict:
     s = he.get("scale_m_per_unit")
     row["scale_m_per_unit"] = s
     row["scale_err_pct"] = round((s / scale - 1.0) * 100, 3) if s is not None and scale else None
-    for key in ("n_views", "residual_rot_deg", "residual_trans_mm", "reprojection_px", "probe_centre_from"):
+    for key in ("n_views", "residual_rot_deg", "residual_trans_mm", "reprojection_px", "sigma_trans_mm",
+                "probe_centre_from"):
         row[key] = he.get(key)
     return row
 
@@ -257,6 +261,21 @@ def markdown_table(results: dict) -> str:
             cells += [f"{_f(b['X_rot_deg'], '.3f')} / {_f(b['X_trans_mm'], '.1f')}",
                       f"{_f(b['cameras_mean_mm'], '.1f')} / {_f(b['cameras_max_mm'], '.1f')}"]
         lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def axis_table(results: dict) -> str:
+    """Per calibrated bag: the hand-eye's translation error, its part along the camera's optical axis, the
+    calibration's own 1-sigma (at 1 px per match) and its match residual, beside Park's error (given the true
+    scale, which fixes that axis)."""
+    lines = ["| bag | X mm | along the optical axis mm | sigma mm (1 px) | reprojection px | Park X mm (true scale) |",
+             "|" + "---|" * 6]
+    for r in results["bags"]:
+        p = r["package"]
+        if p["arm_ok"]:
+            lines.append(f"| {r['bag']} | {_f(p['X_trans_mm'], '.1f')} | {_f(p['X_axis_mm'], '+.1f')} | "
+                         f"{_f(p.get('sigma_trans_mm'), '.1f')} | {_f(p['reprojection_px'], '.2f')} | "
+                         f"{_f(r['opencv_park']['X_trans_mm'], '.1f')} |")
     return "\n".join(lines)
 
 

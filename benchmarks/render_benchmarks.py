@@ -449,6 +449,14 @@ def arm_cell_block_jacobian() -> str:
 
 
 @renderer
+def arm_cell_axis() -> str:
+    """Where the 6-view hand-eye error lies: along the camera's optical axis (123ad66's runs, rescored)."""
+    import arm_cell
+
+    return block(("results_arm_cell_axis.json",), arm_cell.axis_table(load("results_arm_cell_axis.json")))
+
+
+@renderer
 def arm_cell_probe_centre() -> str:
     """The probe centre's error before (a07c7cd: the hull's centroid) and after (393642d: the frontier points)."""
     import arm_cell
