@@ -67,6 +67,12 @@ class MatcherConfig:
     coarse support reaches `coarse_margin` of the best are matched in full, best first (0: each in full)."""
     coarse_margin: float = 0.5
     """A turn is matched in full when its coarse support reaches this share of the best turn's."""
+    scene_coarse_keypoints: int = 512
+    """`coarse_keypoints` of whole-image ("scene") matching, whose coarse pass also decides when no turn is worth
+    more: where no turn's coarse matches agree with one fundamental matrix, no other turn is matched in full. On
+    the bundled 6-view box, at 512 keypoints every pair with a turn of 24 or more full-image matches agreeing
+    showed coarse support at that turn, and the pairs seen from opposite sides none at any (BENCHMARKS.md,
+    "Whole-image matching that stops")."""
     expected_margin_deg: float = 20.0
     """A predicted in-plane angle counts as clear when it is within this many degrees of a quarter turn. Nearer 45
     deg both neighbouring turns match, and the lower support could settle on the poorer of the two."""
@@ -367,9 +373,10 @@ class Matcher:
     def _coarse_turns(self, key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region: str,
                       turns: tuple[int, ...]) -> tuple[int, ...]:
         """The turns worth matching in full, best first, from matches of each image's strongest keypoints (all of
-        `turns` in their order when the region has too few keypoints for the coarse pass to be cheaper, or when no
-        turn's coarse matches agree with one fundamental matrix)."""
-        n = self.config.coarse_keypoints
+        `turns` in their order when the region has too few keypoints for the coarse pass to be cheaper; when no
+        turn's coarse matches agree with one fundamental matrix, all of them for the probe, none for the whole
+        image: `scene_coarse_keypoints`)."""
+        n = self.config.scene_coarse_keypoints if region == "scene" else self.config.coarse_keypoints
         fa, ia = self._selected(key_a, rgb_a, mask_a, region)
         fb0, ib0 = self._selected(key_b, rgb_b, mask_b, region)
         if n <= 0 or fa.score is None or max(len(ia), len(ib0)) <= n:
@@ -386,7 +393,7 @@ class Matcher:
             support[k] = fundamental_support(fa.uv[sa[pa]], fb.uv[sb[pb]], self.config.epipolar_px)
         top = max(support.values())
         if top == 0:
-            return turns
+            return () if region == "scene" else turns
         return tuple(sorted((k for k in turns if support[k] >= self.config.coarse_margin * top),
                             key=lambda k: -support[k]))
 
