@@ -191,8 +191,20 @@ def local_adjustment() -> str:
 @renderer
 def refine_yield() -> str:
     """The bundled bags through replay() with every refinement step run and with the cuboid fit stopping once it
-    converges: the refine stage's seconds, the replay's, the mean rotation error and the largest per-view change."""
-    files = ("results_poses_refine_all_steps.json", "results_poses_refine_yield.json")
+    converges."""
+    return stage_change("results_poses_refine_all_steps.json", "results_poses_refine_yield.json", "refine")
+
+
+@renderer
+def scene_coarse() -> str:
+    """The bundled bags through replay() before and with whole-image matching that stops without coarse support."""
+    return stage_change("results_poses_scene_coarse_base.json", "results_poses_scene_coarse.json", "matching")
+
+
+def stage_change(before_file: str, after_file: str, stage: str) -> str:
+    """The same bags through replay() before a change and after it: the stage's seconds, the replay's, the mean
+    rotation error and the largest per-view change."""
+    files = (before_file, after_file)
     before, after = (by_bag(load(n)["rows"]) for n in files)
     rows = []
     for bag, a in before.items():
@@ -203,10 +215,10 @@ def refine_yield() -> str:
         per_a, per_b = a["umeyama_rot_deg_per_view"] or {}, b["umeyama_rot_deg_per_view"] or {}
         moved = max((abs(per_a[k] - per_b[k]) for k in per_a if k in per_b), default=None)
         rows.append([bag, f"{a['registered']} / {b['registered']}",
-                     f"{f(a['stage_times_s'].get('refine'), 1)} / {f(b['stage_times_s'].get('refine'), 1)}",
+                     f"{f(a['stage_times_s'].get(stage), 1)} / {f(b['stage_times_s'].get(stage), 1)}",
                      f"{f(a['wall_s'], 0)} / {f(b['wall_s'], 0)}",
                      f"{f(a['umeyama_rot_deg'], 3)} / {f(b['umeyama_rot_deg'], 3)}", f(moved, 3)])
-    return block(files, table(["bag", "reported", "refine stage s", "replay s", "rot err deg (mean)",
+    return block(files, table(["bag", "reported", f"{stage} stage s", "replay s", "rot err deg (mean)",
                                "largest per-view change deg"], rows))
 
 
