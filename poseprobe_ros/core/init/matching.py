@@ -67,11 +67,6 @@ class MatcherConfig:
     coarse support reaches `coarse_margin` of the best are matched in full, best first (0: each in full)."""
     coarse_margin: float = 0.5
     """A turn is matched in full when its coarse support reaches this share of the best turn's."""
-    scene_far_deg: float = 100.0
-    """Whole-image matches of two posed views this far apart in rotation (seen from about opposite sides, they share
-    little background) end the turn search where no turn's coarse matches agree with one fundamental matrix
-    (`Matcher.match`'s `coarse_decides`). On the bundled 6-view box such pairs (105-180 deg) matched every turn in
-    full for 0 agreeing matches (BENCHMARKS.md, "Whole-image matches of views far apart")."""
     expected_margin_deg: float = 20.0
     """A predicted in-plane angle counts as clear when it is within this many degrees of a quarter turn. Nearer 45
     deg both neighbouring turns match, and the lower support could settle on the poorer of the two."""
@@ -321,7 +316,7 @@ class Matcher:
     # -- matching -----------------------------------------------------------------------
     def match(self, key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region: str = "probe",
               quarter_turns: tuple[int, ...] | None = None, expected_angle_deg: float | None = None,
-              confirm: Callable[[Matches], bool] | None = None, coarse_decides: bool = False) -> Matches:
+              confirm: Callable[[Matches], bool] | None = None) -> Matches:
         """Correspondences between two images.
 
         Args:
@@ -333,8 +328,6 @@ class Matcher:
             expected_angle_deg: the in-plane angle of b in a that other evidence predicts (`image_angle_deg`): its
                 turn is tried first (unless `quarter_turns` leaves it out), and taken at `accept_expected_support`
                 when the angle is within `expected_margin_deg` of it and `confirm` (given the matches) agrees.
-            coarse_decides: where the first turn falls short and no turn's coarse matches agree with one fundamental
-                matrix, match no other turn in full (the caller expects little to match: `scene_far_deg`).
         Returns:
             Matches (possibly empty) of the turn, of those matched in full (`coarse_keypoints`), with the most
             matches that agree with one fundamental matrix (a
@@ -366,17 +359,16 @@ class Matcher:
                     and support >= self.config.accept_expected_support and (confirm is None or confirm(m))):
                 break
             if first:  # the first turn fell short: the others are ranked (and pruned) by a cheap coarse pass
-                pending = [t for t in self._coarse_turns(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, turns,
-                                                         coarse_decides) if t != k]
+                pending = [t for t in self._coarse_turns(key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region, turns)
+                           if t != k]
             first = False
         return best
 
     def _coarse_turns(self, key_a, rgb_a, mask_a, key_b, rgb_b, mask_b, region: str,
-                      turns: tuple[int, ...], decides: bool = False) -> tuple[int, ...]:
+                      turns: tuple[int, ...]) -> tuple[int, ...]:
         """The turns worth matching in full, best first, from matches of each image's strongest keypoints (all of
-        `turns` in their order when the region has too few keypoints for the coarse pass to be cheaper; when no
-        turn's coarse matches agree with one fundamental matrix, all of them, or none where the caller said the
-        coarse pass decides)."""
+        `turns` in their order when the region has too few keypoints for the coarse pass to be cheaper, or when no
+        turn's coarse matches agree with one fundamental matrix)."""
         n = self.config.coarse_keypoints
         fa, ia = self._selected(key_a, rgb_a, mask_a, region)
         fb0, ib0 = self._selected(key_b, rgb_b, mask_b, region)
@@ -394,7 +386,7 @@ class Matcher:
             support[k] = fundamental_support(fa.uv[sa[pa]], fb.uv[sb[pb]], self.config.epipolar_px)
         top = max(support.values())
         if top == 0:
-            return () if decides else turns
+            return turns
         return tuple(sorted((k for k in turns if support[k] >= self.config.coarse_margin * top),
                             key=lambda k: -support[k]))
 

@@ -9,7 +9,6 @@ from dataclasses import replace
 from ..config import PipelineConfig
 from ..geometry.camera import undistort_uv
 from ..geometry.epipolar import sampson_px
-from ..geometry.se3 import rotation_angle_deg
 from ..init.geometric_refine import PairMatches
 from ..init.matching import Matcher, Matches, image_angle_deg
 from ..init.registration import essential_inliers
@@ -63,14 +62,12 @@ class MatchCache:
                 # search at the turn their poses predict, taken at accept_expected_support where the prediction is
                 # clear and the matches agree with the poses: a wrong pose predicts a wrong turn, whose matches do
                 # not agree with it, and the search goes on to the turn with the most support.
-                expected, far = None, False
+                expected = None
                 if va.estimate.registered and vb.estimate.registered:
-                    Ra, Rb = va.estimate.T_probe_camera[:3, :3], vb.estimate.T_probe_camera[:3, :3]
-                    expected = image_angle_deg(Ra, Rb)
-                    far = rotation_angle_deg(Ra, Rb) > self._scene_matcher.config.scene_far_deg
+                    expected = image_angle_deg(va.estimate.T_probe_camera[:3, :3], vb.estimate.T_probe_camera[:3, :3])
                 m = self._scene_matcher.match(a, va.frame.rgb, va.frame.mask, b, vb.frame.rgb, vb.frame.mask,
                                               region="scene", expected_angle_deg=expected,
-                                              confirm=lambda m: self._agree_with_poses(a, b, m), coarse_decides=far)
+                                              confirm=lambda m: self._agree_with_poses(a, b, m))
             self._scene[(a, b)] = Matches(undistort_uv(m.uv_a, va.frame.camera),
                                           undistort_uv(m.uv_b, vb.frame.camera), m.confidence)
         return self._scene[(a, b)]

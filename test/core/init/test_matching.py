@@ -177,23 +177,3 @@ def test_predicted_quarter_turns_aligns_the_projected_scene(roll_b, centre_b):
         assert abs(residual) < 45.0, (k, residual, unturned)
     assert turns_starting_with(k, (0, 1, 3, 2))[0] == k
     assert sorted(turns_starting_with(k, (0, 1, 3, 2))) == [0, 1, 2, 3]
-
-
-def test_coarse_pass_decides_where_the_caller_says_so(monkeypatch):
-    """Two unrelated images: every turn is matched in full, since a coarse pass that finds nothing does not decide;
-    where the caller says it does (whole images of views far apart), the first turn is the only full matching. The
-    rolled pair still finds its turn with the coarse pass deciding."""
-    a, mask_a, b, mask_b = _rolled_100_deg()
-    other = _textured(seed=11)[::-1].copy()  # (unflipped, one turn's 31 coarse matches fit one F by chance)
-    matcher = Matcher(MatcherConfig(backend="aliked", probe_crop_px=0, accept_support=100000, coarse_keypoints=256))
-    tried = []
-    match_turned = matcher._match_turned
-    monkeypatch.setattr(matcher, "_match_turned", lambda *args: tried.append(args[-1]) or match_turned(*args))
-    matcher.match(0, a, mask_a, 2, other, mask_a, region="scene")
-    assert sorted(tried) == [0, 1, 2, 3]
-    tried.clear()
-    matcher.match(0, a, mask_a, 2, other, mask_a, region="scene", coarse_decides=True)
-    assert tried == [0]
-    tried.clear()
-    assert matcher.match(0, a, mask_a, 1, b, mask_b, region="scene", coarse_decides=True).quarter_turns == 3
-    assert tried == [0, 3]
