@@ -196,9 +196,10 @@ def refine_yield() -> str:
 
 
 @renderer
-def scene_coarse() -> str:
-    """The bundled bags through replay() before and with whole-image matching that stops without coarse support."""
-    return stage_change("results_poses_scene_coarse_base.json", "results_poses_scene_coarse.json", "matching")
+def scene_far() -> str:
+    """The bundled bags through replay() before (80050df) and with the turn search of far-apart views' whole-image
+    matches ending without coarse support (d1f972c, taken back)."""
+    return stage_change("results_poses_scene_far_base.json", "results_poses_scene_far.json", "matching")
 
 
 def stage_change(before_file: str, after_file: str, stage: str) -> str:
