@@ -226,16 +226,31 @@ class _Problem:
         return J
 
     def _pose_jacobians(self, x, P) -> dict[int, np.ndarray]:
-        """d(P_k's right se(3) increment) / dx, [6, n_params] per view, by forward differences of the poses."""
+        """d(P_k's right se(3) increment) / dx, [6, n_params] per view, by forward differences of the poses; each
+        step recomputes only the factor of P_k = Z^-1 A_k exp(d_k) X / s that it moves."""
+        X, Z, s, base = self.unpack(x)
+        Zi = np.linalg.inv(Z)
+        arm = {k: self.views[k].T_base_flange @ se3_exp_np(x[c:c + 6]) for k, c in self.col.items()}
         out = {k: np.zeros((6, self.n_params)) for k in self.fit}
         h = FD_STEP * np.where(x >= 0, 1.0, -1.0) * np.maximum(1.0, np.abs(x))
         for c in range(self.n_params):
             x1 = x.copy()
             x1[c] += h[c]
-            own = [k for k, c0 in self.col.items() if c0 <= c < c0 + 6]
-            P1 = self.poses_at(x1)
-            for k in (own if c >= 13 else self.fit):
-                out[k][:, c] = increment_of(P[k], P1[k]) / (x1[c] - x[c])
+            if c < 6:
+                X1 = self.start.X @ se3_exp_np(x1[0:6])
+                moved = {k: scaled(Zi @ (arm[k] @ X1), 1.0 / s) for k in self.fit}
+            elif c < 12:
+                Zi1 = np.linalg.inv(self.start.Z @ se3_exp_np(x1[6:12]))
+                moved = {k: scaled(Zi1 @ base[k], 1.0 / s) for k in self.fit}
+            elif c == 12:
+                s1 = self.start.scale * float(np.exp(x1[12]))
+                moved = {k: scaled(Zi @ base[k], 1.0 / s1) for k in self.fit}
+            else:
+                k = self.fit[(c - 13) // 6]
+                c0 = self.col[k]
+                moved = {k: scaled(Zi @ (self.views[k].T_base_flange @ se3_exp_np(x1[c0:c0 + 6]) @ X), 1.0 / s)}
+            for k, P1 in moved.items():
+                out[k][:, c] = increment_of(P[k], P1) / (x1[c] - x[c])
         return out
 
     def _linear_priors(self, x):

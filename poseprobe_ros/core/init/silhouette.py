@@ -64,10 +64,11 @@ def _soft_extreme(theta: np.ndarray, cut: np.ndarray, softness: float, sign: flo
         i = int(np.argmax(sign * theta))
         return float(theta[i]), bool(cut[i])
     z = sign * theta / softness
-    w = np.exp(z - z.max())
-    w /= w.sum()
-    value = sign * softness * (np.log(np.exp(z - z.max()).sum()) + z.max())
-    return float(value), bool((w * cut).sum() > 0.5)
+    top = z.max()
+    e = np.exp(z - top)
+    total = e.sum()
+    value = sign * softness * (np.log(total) + top)
+    return float(value), bool((e * cut).sum() > 0.5 * total)
 
 
 def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -59,9 +59,10 @@ class BundleAdjustConfig:
     max_nfev: int = 100
     """Jacobian evaluations per solve."""
     per_view_jacobian: bool = True
-    """Finite differences per view over only the residuals that depend on it; False: scipy's own over every
-    residual for every parameter (the same Jacobian at a cost growing with views x residuals; kept as the
-    reference the benchmarks and tests compare against)."""
+    """Finite differences per view over only the residuals that depend on it, a pair's from one of its views
+    (optim/block_jacobian.py); False: scipy's own over every residual for every parameter (the same Jacobian to
+    finite differences' accuracy at a cost growing with views x residuals; kept as the reference the benchmarks
+    and tests compare against)."""
     scene_matches: bool = True
     """Also use full-image matches (the scene branch's L_GeoSce): they see far more of the field of view
     than the probe and break the rotation/translation ambiguity of a small object."""
