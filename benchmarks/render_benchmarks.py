@@ -455,9 +455,18 @@ def arm_cell_table(name: str) -> str:
 @renderer
 def arm_cell_block_jacobian() -> str:
     """The arm stage and the bundle adjustment before (e6399c3) and with a pair block's Jacobian from one view (123ad66)."""
+    return arm_cell_commits("results_arm_cell_jacobian_base.json", "results_arm_cell_jacobian.json")
+
+
+@renderer
+def arm_cell_pose_factors() -> str:
+    """The same before (2825e67) and with the calibration's pose differences recomputing one factor (5033acb)."""
+    return arm_cell_commits("results_arm_cell_factors_base.json", "results_arm_cell_factors.json")
+
+
+def arm_cell_commits(before: str, after: str) -> str:
     import arm_cell
 
-    before, after = "results_arm_cell_jacobian_base.json", "results_arm_cell_jacobian.json"
     return block((before, after), arm_cell.commits_table(load(before), load(after)))
 
 
