@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 
 from ..init.geometric_refine import PairMatches
 from ..init.silhouette import Silhouette
-from ..optim.block_jacobian import FD_STEP, block_derivatives, increment_of, se3_exp_np
+from ..optim.block_jacobian import chained_jacobian, increment_of, parameter_steps, se3_exp_np
 from ..optim.bundle_adjust import so3_log_np, tangency_px, two_view_residuals
 from ..init.visual_hull import HullView
 from .hand_eye import HandEyeStart, closed_form, motion_problem, scaled
@@ -216,14 +216,8 @@ class _Problem:
         if self._last is None or not np.array_equal(self._last[0], x):
             self.residuals(x)
         _, P, r0 = self._last
-        start = np.cumsum([0] + [len(r) for r in r0])
-        J = np.zeros((start[-1] + len(self._prior_jac), self.n_params))
-        J[start[-1]:] = self._prior_jac
-        dP = self._pose_jacobians(x, P)
-        for n, (views, fn, relative) in enumerate(self.blocks):
-            for k, D in block_derivatives(fn, P, r0[n], views, relative).items():
-                J[start[n]:start[n + 1]] += D @ dP[k]
-        return J
+        dP = {k: (0, D) for k, D in self._pose_jacobians(x, P).items()}
+        return np.vstack([chained_jacobian(self.blocks, P, r0, dP, self.n_params), self._prior_jac])
 
     def _pose_jacobians(self, x, P) -> dict[int, np.ndarray]:
         """d(P_k's right se(3) increment) / dx, [6, n_params] per view, by forward differences of the poses; each
@@ -232,7 +226,7 @@ class _Problem:
         Zi = np.linalg.inv(Z)
         arm = {k: self.views[k].T_base_flange @ se3_exp_np(x[c:c + 6]) for k, c in self.col.items()}
         out = {k: np.zeros((6, self.n_params)) for k in self.fit}
-        h = FD_STEP * np.where(x >= 0, 1.0, -1.0) * np.maximum(1.0, np.abs(x))
+        h = parameter_steps(x)
         for c in range(self.n_params):
             x1 = x.copy()
             x1[c] += h[c]

@@ -12,6 +12,9 @@ from typing import Callable, Sequence
 import numpy as np
 
 Poses = dict[int, np.ndarray]
+Block = tuple[tuple[int, ...], Callable[[Poses], np.ndarray], bool]
+"""(the views a residual block depends on, its residual function of the poses, whether it sees only their
+relative pose)"""
 
 FD_STEP = float(np.finfo(float).eps) ** 0.5  # scipy's relative step for 2-point differences
 
@@ -48,6 +51,26 @@ def increment_of(T: np.ndarray, T1: np.ndarray) -> np.ndarray:
     """The small right increment xi with T1 = T exp(xi), to first order (6-vector)."""
     D = np.linalg.solve(T, T1)
     return np.r_[0.5 * (D[2, 1] - D[1, 2]), 0.5 * (D[0, 2] - D[2, 0]), 0.5 * (D[1, 0] - D[0, 1]), D[:3, 3]]
+
+
+def parameter_steps(x: np.ndarray) -> np.ndarray:
+    """scipy's forward step per parameter: FD_STEP relative to |x| (at least 1), away from zero."""
+    return FD_STEP * np.where(x >= 0, 1.0, -1.0) * np.maximum(1.0, np.abs(x))
+
+
+def chained_jacobian(blocks: Sequence[Block], poses: Poses, r0: Sequence[np.ndarray],
+                     pose_derivatives: dict[int, tuple[int, np.ndarray]], n_params: int) -> np.ndarray:
+    """d residuals / d x for blocks over poses that depend on the parameters x: each block's pose differences
+    (block_derivatives) chained with pose_derivatives[k] = (first column c, d(increment of T_k) / d x[c:c+w],
+    [6, w]). r0: each block's residuals at `poses`; views without pose_derivatives are held."""
+    start = np.cumsum([0] + [len(r) for r in r0])
+    J = np.zeros((start[-1], n_params))
+    for n, (views, fn, relative) in enumerate(blocks):
+        moving = [k for k in views if k in pose_derivatives]
+        for k, D in block_derivatives(fn, poses, r0[n], moving, relative).items():
+            c, M = pose_derivatives[k]
+            J[start[n]:start[n + 1], c:c + M.shape[1]] += D @ M
+    return J
 
 
 def block_derivatives(block: Callable[[Poses], np.ndarray], poses: Poses, r0: np.ndarray, moving: Sequence[int],

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import partial
-from typing import Callable, Collection
+from typing import Collection
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -31,7 +31,7 @@ from scipy.spatial.transform import Rotation
 
 from ..init.geometric_refine import PairMatches
 from ..init.silhouette import Silhouette, tangency_residuals
-from .block_jacobian import FD_STEP, block_derivatives, increment_of, se3_exp_np
+from .block_jacobian import Block, chained_jacobian, increment_of, parameter_steps, se3_exp_np
 
 
 
@@ -224,7 +224,7 @@ class _Problem:
         c = self.col[k]
         return self.poses0[k] @ se3_exp_np(x[c:c + 6])
 
-    def _blocks(self) -> list[tuple[tuple[int, ...], Callable[[dict[int, np.ndarray]], np.ndarray], bool]]:
+    def _blocks(self) -> list[Block]:
         """The residuals as blocks, in their order, each with the views it depends on (a view's Jacobian columns
         are non-zero only in its blocks) and whether it sees only their relative pose."""
         blocks = []
@@ -252,23 +252,17 @@ class _Problem:
         if self._last is None or not np.array_equal(self._last[0], x):
             self.residuals(x)
         _, T, r0 = self._last
-        start = np.cumsum([0] + [len(r) for r in r0])
-        J = np.zeros((start[-1], self.n_params))
-        dxi = {k: self._increment_jacobian(x, k, T[k]) for k in self.col}
-        for n, (views, fn, relative) in enumerate(self.blocks):
-            moving = [k for k in views if k in self.col]
-            for k, D in block_derivatives(fn, T, r0[n], moving, relative).items():
-                c = self.col[k]
-                J[start[n]:start[n + 1], c:c + 6] = D @ dxi[k]
-        return J
+        steps = parameter_steps(x)
+        dxi = {k: (c, self._increment_jacobian(x, steps, k, T[k])) for k, c in self.col.items()}
+        return chained_jacobian(self.blocks, T, r0, dxi, self.n_params)
 
-    def _increment_jacobian(self, x: np.ndarray, k: int, T_k: np.ndarray) -> np.ndarray:
-        """d (right increment of view k's pose) / d x[its 6 columns], by scipy's forward steps."""
+    def _increment_jacobian(self, x: np.ndarray, steps: np.ndarray, k: int, T_k: np.ndarray) -> np.ndarray:
+        """d (right increment of view k's pose) / d x[its 6 columns], by the parameters' forward steps."""
         c0 = self.col[k]
         out = np.zeros((6, 6))
         for d in range(6):
             x1 = x.copy()
-            x1[c0 + d] += FD_STEP * (1.0 if x[c0 + d] >= 0 else -1.0) * max(1.0, abs(x[c0 + d]))
+            x1[c0 + d] += steps[c0 + d]
             out[:, d] = increment_of(T_k, self.pose(x1, k)) / (x1[c0 + d] - x[c0 + d])
         return out
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from poseprobe_ros.core.init.silhouette import silhouette_outline
-from poseprobe_ros.core.optim.block_jacobian import adjoint, block_derivatives, increment_of, se3_exp_np
+from poseprobe_ros.core.optim.block_jacobian import (adjoint, block_derivatives, chained_jacobian, increment_of,
+                                                     parameter_steps, se3_exp_np)
 from poseprobe_ros.core.optim.bundle_adjust import tangency_px, two_view_residuals
 
 from object_synth import look_at
@@ -56,3 +57,41 @@ def test_a_relative_block_needs_only_one_pose_differenced(block):
     scale = max(np.abs(each[0]).max(), np.abs(each[1]).max())
     for k in (0, 1):
         assert np.abs(shared[k] - each[k]).max() <= 1e-5 * scale
+
+
+def test_chained_jacobian_matches_central_differences_in_the_parameters():
+    """Blocks over two poses that share a parameter (a common left factor) and each have their own: the chained
+    Jacobian equals central differences of the stacked residuals in x, and a held view gets no columns."""
+    rng = np.random.default_rng(11)
+    base = {0: look_at(np.array([0.45, 0.1, 0.2])), 1: look_at(np.array([0.3, 0.35, 0.22])),
+            2: look_at(np.array([0.2, -0.4, 0.3]))}
+    X = rng.uniform(-1, 1, (60, 3)) * HALF
+    uv = {k: _project(X, T) + rng.normal(0, 0.5, (60, 2)) for k, T in base.items()}
+
+    def poses_at(x):  # x = [shared left twist (6), view 1's right twist (6)]; views 0 and 2 share only the left one
+        L = se3_exp_np(x[:6])
+        return {0: L @ base[0], 1: L @ base[1] @ se3_exp_np(x[6:]), 2: base[2]}
+
+    blocks = [((0, 1), lambda P: two_view_residuals(P[0], K, uv[0], P[1], K, uv[1], np.ones(60)), True),
+              ((1, 2), lambda P: two_view_residuals(P[1], K, uv[1], P[2], K, uv[2], np.ones(60)), True)]
+    x = np.r_[rng.normal(size=6) * 0.01, rng.normal(size=6) * 0.01]
+    P = poses_at(x)
+    r0 = [fn(P) for _, fn, _ in blocks]
+    steps = parameter_steps(x)
+    derivs = {}
+    for k in (0, 1):  # d(increment of P_k) / dx by forward steps; view 2 is held
+        D = np.zeros((6, 12))
+        for c in range(12):
+            x1 = x.copy()
+            x1[c] += steps[c]
+            D[:, c] = increment_of(P[k], poses_at(x1)[k]) / steps[c]
+        derivs[k] = (0, D)
+    J = chained_jacobian(blocks, P, r0, derivs, 12)
+
+    def stacked(x):
+        Q = poses_at(x)
+        return np.concatenate([fn(Q) for _, fn, _ in blocks])
+    h = 1e-6
+    J_ref = np.stack([(stacked(x + h * e) - stacked(x - h * e)) / (2 * h) for e in np.eye(12)], axis=1)
+    assert np.abs(J_ref).max() > 1.0
+    np.testing.assert_allclose(J, J_ref, atol=1e-3 * np.abs(J_ref).max())
