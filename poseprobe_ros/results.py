@@ -72,10 +72,14 @@ def metrics_dict(estimates, stage_times: dict[str, float], config=None, ground_t
     if evidence is not None:
         for view, why in zip(views, evidence):
             view["trust"] = why
-    out = {"n_views": len(views), "n_registered": sum(v["registered"] for v in views), "views": views,
+    for view, e in zip(views, estimates):
+        if getattr(e, "removed", False):  # a replaced stream keyframe: listed, not a view any more
+            view["removed"] = True
+    kept = [e for e in estimates if not getattr(e, "removed", False)]
+    out = {"n_views": len(kept), "n_registered": sum(bool(e.registered) for e in kept), "views": views,
            "stage_times_s": {k: float(v) for k, v in stage_times.items()}}
     if ground_truth is not None and ground_truth.T_world_camera:
-        ev = evaluate_poses([(e.stamp, e.T_probe_camera if e.registered else None) for e in estimates], ground_truth)
+        ev = evaluate_poses([(e.stamp, e.T_probe_camera if e.registered else None) for e in kept], ground_truth)
         out["pose_errors"] = None if ev is None else ev.to_dict()
     if config is not None:
         out["config"] = _jsonable(config)

@@ -87,7 +87,8 @@ def test_node_parameters_are_todays_names_plus_probe_size():
              "max_refine_steps", "refine_chunk_steps", "min_views_to_refine", "queue_size", "selection_period_s",
              "render_period_s", "render_scale", "save_render_scale", "scene_budget_s", "scene_downscale",
              "scene_probe_depth", "pose_period_s", "mesh_period_s", "min_mask_fraction", "min_sharpness",
-             "relative_sharpness", "min_baseline_deg", "still_gap_s", "min_matches", "pair_buffer_size",
+             "relative_sharpness", "min_baseline_deg", "still_gap_s", "min_matches", "coverage_margin",
+             "pair_buffer_size",
              "pair_buffer_mb", "pair_timeout_s", "camera_info_wait_s", "camera_info_timeout_s", "diagnostics_period_s",
              "arm_pose_topic", "flange_frame", "publish_tf_static", "arm_gap_periods", "arm_rot_sigma_deg",
              "arm_trans_sigma_mm"}

@@ -1,6 +1,8 @@
 """Stream keyframe selection: probe visibility, blur (variance of Laplacian) and rotation-free baseline."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
@@ -90,3 +92,60 @@ def test_a_still_shot_is_kept_without_the_baseline_rule_and_a_stream_frame_is_no
     off = KeyframeSelector(KeyframeSelectionConfig(still_gap_s=0.0))
     off.commit(off.consider(img, mask, CAM))
     assert not off.consider(img, mask, CAM, gap_s=5.0).accept
+
+
+class _OnAnArc(KeyframeSelector):
+    """The selection policy on a known motion: a frame's features are its position on an arc (deg, set before each
+    frame); the baseline and the image motion between two frames are the arc between them (no ORB)."""
+
+    def _features(self, grey, K):
+        return (self.position,)
+
+    def _baseline(self, last, features):
+        return abs(last[0] - features[0]), 100
+
+    def _motion_deg(self, a, b):
+        return abs(a[0] - b[0])
+
+
+def _sweep(selector, positions, mask, img):
+    kept = {}
+    for key, pos in enumerate(positions):
+        selector.position = float(pos)
+        decision = selector.consider(img, mask, CAM, gap_s=0.1, full=len(kept) >= selector.config.max_keyframes)
+        if decision.accept:
+            if decision.replaces is not None:
+                del kept[decision.replaces]
+            kept[key] = float(pos)
+            selector.commit(decision, key)
+    return kept
+
+
+@pytest.mark.parametrize("arc_deg", [150.0, 210.0])
+def test_stream_keyframes_replaced_for_coverage_span_the_whole_sweep(arc_deg):
+    """Without replacement six keyframes 15 deg apart end half-way through a sweep; with it they reach its end,
+    keep its start and stay at least min_baseline_deg apart, within the budget."""
+    img, mask = _textured()
+    positions = np.linspace(0.0, arc_deg, 41)
+    budget = KeyframeSelectionConfig(max_keyframes=6)
+    fixed = _sweep(_OnAnArc(replace(budget, coverage_margin=0.0)), positions, mask, img)
+    assert len(fixed) == 6 and max(fixed.values()) < 0.6 * arc_deg
+    spread = _sweep(_OnAnArc(budget), positions, mask, img)
+    at = sorted(spread.values())
+    assert len(at) == 6 and at[0] == 0.0
+    assert at[-1] - at[0] >= 0.8 * arc_deg
+    assert min(np.diff(at)) >= budget.min_baseline_deg
+
+
+def test_no_replacement_for_a_frame_that_adds_no_spread():
+    """Full, and the camera comes back over keyframes already kept: nothing is replaced."""
+    img, mask = _textured()
+    sel = _OnAnArc(KeyframeSelectionConfig(max_keyframes=3))
+    kept = _sweep(sel, [0.0, 20.0, 40.0], mask, img)
+    assert len(kept) == 3
+    sel.position = 30.0
+    back = sel.consider(img, mask, CAM, gap_s=0.1, full=True)
+    assert not back.accept and "no more coverage" in back.reason
+    sel.position = 100.0
+    far = sel.consider(img, mask, CAM, gap_s=0.1, full=True)
+    assert far.accept and far.replaces in (1, 2)  # never the first keyframe

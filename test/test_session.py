@@ -12,7 +12,7 @@ from msg_conventions.camera_info import camera_info_from_intrinsics
 from msg_conventions.image import image_from_array
 from poseprobe_ros.core.errors import PoseProbeError, RegistrationError
 from poseprobe_ros.core.types import CameraIntrinsics, Stamp
-from poseprobe_ros.keyframes import KeyframeSelectionConfig
+from poseprobe_ros.keyframes import KeyframeSelectionConfig, KeyframeSelector
 from poseprobe_ros.session import ProbeSession, SessionConfig, SessionState, pose_moved, scaled_camera
 
 W, H = 64, 48
@@ -96,6 +96,11 @@ class ScriptedPipeline:
     def reset(self):
         self.views.clear()
         self.steps = 0
+
+    def remove_view(self, stamp, reason):
+        self.removed = [*getattr(self, "removed", []), (stamp, reason)]
+        self.views.remove(stamp)
+        return True
 
 
 class Recorder:
@@ -302,6 +307,47 @@ def test_stream_mode_keeps_still_shots_and_waits_for_baseline_in_a_stream(period
         s.stop(5)
 
 
+class ArcSelector(KeyframeSelector):
+    """The stream selection on a known motion: the n-th frame it measures sits at positions[n] on an arc (deg); a
+    baseline and the image motion between two frames are the arc between them (no ORB)."""
+
+    def __init__(self, config, positions):
+        super().__init__(config)
+        self.positions = list(positions)
+
+    def _features(self, grey, K):
+        return (self.positions.pop(0),)
+
+    def _baseline(self, last, features):
+        return abs(last[0] - features[0]), 100
+
+    def _motion_deg(self, a, b):
+        return abs(a[0] - b[0])
+
+
+def test_stream_keyframes_full_a_frame_that_adds_spread_replaces_one():
+    """Stream mode, three keyframes at most, shots 1 s apart along an arc: a frame far from every keyframe takes the
+    place of one of the closest two (never the first); the pipeline drops that view, the array of keyframe poses
+    and the status hold the three kept, and the counter says how many were replaced."""
+    selection = KeyframeSelectionConfig(max_keyframes=3, min_matches=0)
+    s, rec, pipe = session(keyframe_mode="stream", selection=selection)
+    s._scheduler.selector = ArcSelector(selection, [0.0, 20.0, 40.0, 50.0, 80.0, 85.0, 150.0])
+    try:
+        stamps = []
+        for k in range(7):
+            stamps.append(feed(s, make_msgs(0, stamp=Stamp(5 + k, 0), seed=k)))
+            assert s.wait_until_settled(20)
+        st = s.status()
+        assert st.keyframes == 3 and st.counters["replaced_keyframes"] == 2
+        kept = [p.stamp for p in rec.arrays[-1]]
+        assert kept[0] == stamps[0] and stamps[6] in kept and stamps[4] in kept  # 0, 80 and 150 deg
+        assert [r[0] for r in pipe.removed] == [stamps[1], stamps[2]]
+        assert all("replaced by keyframe" in why for _, why in pipe.removed)
+        assert pipe.views == kept
+    finally:
+        s.stop(5)
+
+
 def test_stream_queue_is_bounded_and_drops_oldest():
     """A 10 Hz stream into a one-frame queue while the pipeline is busy: the oldest frames go."""
     pipe = ScriptedPipeline(slow_add_s=0.3)
@@ -340,7 +386,7 @@ def test_render_request_uses_latest_keyframe_intrinsics():
 
 
 def test_force_next_keyframe_refused_when_full():
-    from poseprobe_ros.keyframes import KeyframeSelectionConfig
+    from poseprobe_ros.keyframes import KeyframeSelectionConfig, KeyframeSelector
 
     s, rec, pipe = session(selection=KeyframeSelectionConfig(max_keyframes=1))
     try:

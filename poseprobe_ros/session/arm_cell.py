@@ -68,6 +68,8 @@ class ArmCell:
         with self._lock:
             frames = self.track.base_frames()
             for est, (K, silhouette, mask) in zip(estimates, pipeline.view_geometry()):
+                if getattr(est, "removed", False):  # a replaced stream keyframe is no keyframe any more
+                    continue
                 arm = self.track.at(stamp_to_ns(est.stamp))
                 vision = est.T_probe_camera if est.registered else None
                 out.append(ArmView(est.stamp.to_tum(), arm.T_base_flange, arm.how, vision, est.reason, K, silhouette,

@@ -2,7 +2,8 @@
 
 Drop policy: paired frames wait in a queue of `queue_size` (stream mode; the oldest frame that is neither
 forced nor a still shot is dropped when full) or of the remaining keyframe budget (views mode, and still shots
-in stream mode: frames past `max_keyframes` are dropped). With `block_when_full` the producer waits instead.
+in stream mode: frames past `max_keyframes` are dropped, save in stream mode with `coverage_margin`, where a frame
+may replace a keyframe). With `block_when_full` the producer waits instead.
 Every drop is counted on the status.
 """
 from __future__ import annotations
@@ -121,14 +122,19 @@ class InputGate:
             self._last_stamp_ns = stamp_ns
             still = cfg.keyframe_mode == "stream" and is_still_shot(gap_s, cfg.selection)
             kept, busy = self._held()
+            # stream keyframes full: a frame may still replace one for coverage (keyframes.py), so it is judged
+            replaceable = cfg.keyframe_mode == "stream" and cfg.selection.coverage_margin > 0 and not forced
             if cfg.keyframe_mode == "views" or still:
                 room = cfg.selection.max_keyframes - kept - len(self.queue) - busy
-                if room <= 0 and not cfg.block_when_full:
+                if room <= 0 and replaceable:
+                    capacity = cfg.queue_size
+                elif room <= 0 and not cfg.block_when_full:
                     self._board.count("dropped_keyframes_full")
                     return False
-                capacity = max(1, cfg.selection.max_keyframes)
+                else:
+                    capacity = max(1, cfg.selection.max_keyframes)
             else:
-                if kept >= cfg.selection.max_keyframes:
+                if kept >= cfg.selection.max_keyframes and not replaceable:
                     self._board.count("dropped_keyframes_full")
                     return False
                 capacity = cfg.queue_size

@@ -59,6 +59,9 @@ class KeyframeScheduler:
         self._mask_topic = mask_topic
         self._lock = lock or threading.RLock()
         self.keyframes: list[KeyframeRecord] = []
+        self.replaced: list[dict] = []
+        """Keyframes a later stream frame replaced (coverage): stamp, the replacing frame's stamp, why."""
+        self._next_index = 0
         self.steps_since_keyframe = 0
         self.refine_paused = False
         self.last_selection = 0.0
@@ -98,12 +101,16 @@ class KeyframeScheduler:
         cfg = self._config()
         frame = item.frame
         self.last_selection = time.monotonic()
-        if self.is_full():
+        full = self.is_full()
+        if full and (cfg.keyframe_mode != "stream" or cfg.selection.coverage_margin <= 0 or item.forced):
             return Verdict(False, counter="dropped_keyframes_full")
         if cfg.keyframe_mode == "stream":
-            decision = self.selector.consider(frame.rgb, frame.mask, frame.camera, force=item.forced, gap_s=item.gap_s)
+            decision = self.selector.consider(frame.rgb, frame.mask, frame.camera, force=item.forced, gap_s=item.gap_s,
+                                              full=full)
             if decision.accept:
                 return Verdict(True, decision)
+            if full:
+                return Verdict(False, decision, counter="dropped_keyframes_full")
             problem = None
             if decision.reason.startswith("probe not visible"):
                 problem = InputProblem(ProblemKind.PROBE_NOT_VISIBLE, self._mask_topic, frame.stamp, decision.reason)
@@ -115,15 +122,28 @@ class KeyframeScheduler:
             return Verdict(False, problem=InputProblem(ProblemKind.PROBE_NOT_VISIBLE, self._mask_topic, frame.stamp, why))
         return Verdict(True)
 
+    def replacing(self, verdict: Verdict) -> KeyframeRecord | None:
+        """The keyframe an accepted stream frame replaces (coverage), or None when it is added."""
+        if verdict.decision is None or verdict.decision.replaces is None:
+            return None
+        return next((k for k in self.keyframes if k.index == verdict.decision.replaces), None)
+
     def add(self, item: Queued, estimate: Any, verdict: Verdict) -> KeyframeRecord:
-        """The pipeline took the frame: it is a keyframe now and the refinement budget starts again."""
-        if verdict.decision is not None:
-            self.selector.commit(verdict.decision)
+        """The pipeline took the frame: it is a keyframe now (in place of the one it replaces, if any) and the
+        refinement budget starts again."""
+        old = self.replacing(verdict)
         with self._lock:
-            record = KeyframeRecord(len(self.keyframes), item.frame, item.arrival_mono_ns, estimate)
+            record = KeyframeRecord(self._next_index, item.frame, item.arrival_mono_ns, estimate)
+            self._next_index += 1
+            if old is not None:
+                self.keyframes.remove(old)
+                self.replaced.append({"stamp": old.frame.stamp.to_tum(), "by": item.frame.stamp.to_tum(),
+                                      "reason": verdict.decision.reason})
             self.keyframes.append(record)
             self.steps_since_keyframe = 0
             self.refine_paused = False
+        if verdict.decision is not None:
+            self.selector.commit(verdict.decision, record.index)
         return record
 
     def any_unregistered(self) -> bool:
@@ -143,6 +163,8 @@ class KeyframeScheduler:
     def reset(self) -> None:
         with self._lock:
             self.keyframes = []
+            self.replaced = []
+            self._next_index = 0
             self.steps_since_keyframe = 0
             self.refine_paused = False
         self.selector.reset()

@@ -21,7 +21,7 @@ def new_counters() -> dict[str, int]:
     """Every counter on /diagnostics, at zero."""
     names = ["camera_infos_received", "frames_paired", "dropped_unpaired", "dropped_queue_full",
              "dropped_keyframes_full", "rejected_frames", "registration_failed", "worker_errors", "resets",
-             "arm_poses_received"]
+             "arm_poses_received", "replaced_keyframes"]
     return {**{n: 0 for n in names}, **{f"bad_input_{kind.value}": 0 for kind in ProblemKind}}
 
 

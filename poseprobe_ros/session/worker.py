@@ -163,7 +163,15 @@ class PipelineWorker:
             self._log("warn", f"keyframe {frame.stamp} not registered: {exc}")
             self._board.publish(force=True)
             return
+        replaced = self._scheduler.replacing(verdict)
+        if replaced is not None:  # taken out once its successor is in: a failed add loses no keyframe
+            why = f"replaced by keyframe {frame.stamp}: {verdict.decision.reason}"
+            self.pipeline.remove_view(replaced.frame.stamp, why)
+            self._log("info", f"keyframe {replaced.index} @ {replaced.frame.stamp} {why}")
         record = self._scheduler.add(item, estimate, verdict)
+        if replaced is not None:
+            self._board.count("replaced_keyframes")
+            self.publisher.keyframe_poses()
         self._board.clear_error()
         if (hasattr(self.pipeline, "retry_unregistered") and self._posed(frame.stamp, estimate)
                 and self._scheduler.any_unregistered()):

@@ -13,7 +13,7 @@ from poseprobe_ros.core.config import PipelineConfig
 from poseprobe_ros.core.errors import ConfigError
 from poseprobe_ros.core.evaluation import evaluate_poses
 from poseprobe_ros.core.pipeline import PoseProbePipeline, estimate_capture
-from poseprobe_ros.core.types import Frame
+from poseprobe_ros.core.types import Frame, Stamp
 
 BAG = SHARED_BAGS / "synth_box_3view.mcap"
 ROT_BOUND_DEG = 3.0  # mean rotation error (measured 1.6 deg with ALIKED: the 46-deg pair 0-1 is weakly constrained; target 0.5)
@@ -134,3 +134,26 @@ def test_a_view_taken_back_gets_the_full_image_matches_hypothesis(capture, monke
     assert view.reason.startswith("registered by full-image matches") and "refused for the test" in view.reason
     ev = evaluate_poses([(e.stamp, e.T_probe_camera) for e in run.pipeline.candidate_estimates()], capture.ground_truth)
     assert ev.by_alignment["umeyama"].rot_deg[view.stamp.to_tum()] < ROT_BOUND_DEG
+
+
+def test_a_removed_view_stays_listed_and_counts_for_nothing(capture, run):
+    """remove_view (a replaced stream keyframe): the view is listed as removed with the reason, is not retried, the
+    others keep their poses through a refinement without it, and metrics.json neither counts nor scores it."""
+    from poseprobe_ros.results import metrics_dict
+
+    pipeline = run.pipeline
+    stamp = capture.frames[2].stamp
+    assert not pipeline.remove_view(Stamp(1, 2), "no such view")
+    assert pipeline.remove_view(stamp, "replaced by keyframe X: more spread")
+    pipeline.retry_unregistered()
+    pipeline.refine(max_steps=1)
+    by_stamp = {e.stamp: e for e in pipeline.estimates()}
+    gone = by_stamp[stamp]
+    assert gone.removed and not gone.registered and gone.T_probe_camera is None and gone.reason.startswith("replaced")
+    for f in capture.frames[:2]:
+        kept = {e.stamp: e for e in pipeline.candidate_estimates()}[f.stamp]
+        assert not kept.removed and kept.registered and np.isfinite(kept.T_probe_camera).all()
+    metrics = metrics_dict(pipeline.estimates(), {}, ground_truth=capture.ground_truth)
+    row = next(v for v in metrics["views"] if v["stamp"] == stamp.to_tum())
+    assert row["removed"] and metrics["n_views"] == len(pipeline.estimates()) - 1
+    assert stamp.to_tum() not in (metrics["pose_errors"] or {}).get("missing", [])

@@ -11,7 +11,7 @@ from ..errors import RegistrationError
 from ..init.geometric_refine import PairMatches
 from ..init.silhouette import Silhouette
 from ..probe.mesh import extract_mesh
-from ..types import CameraIntrinsics, Frame
+from ..types import CameraIntrinsics, Frame, Stamp
 from .adjustment import PoseAdjuster
 from .matches import MatchCache
 from .registrar import ViewRegistrar
@@ -82,10 +82,22 @@ class PoseProbePipeline:
     def retry_unregistered(self) -> list[ViewEstimate]:
         """Try again every view that failed (more views may be posed now); returns the estimates."""
         for k, v in enumerate(self._views):
-            if not v.estimate.registered and self._views.registered():
+            if not v.estimate.registered and not v.estimate.removed and self._views.registered():
                 self._try_register(k)
         self._trust.assess()
         return self.estimates()
+
+    def remove_view(self, stamp: Stamp, reason: str) -> bool:
+        """Takes a view out (a stream keyframe that a better-spread frame replaced): its pose, matches and evidence
+        stop counting (refine() adjusts the others again without it); it stays listed, `removed`, with the reason.
+        False when no view has this stamp."""
+        index = self._views.index_of(stamp)
+        if index is None:
+            return False
+        self._views.remove(index, reason)
+        self._shape.drop_refiner()
+        self._trust.assess()  # the view set changed: the next refine() adjusts the others again
+        return True
 
     def _try_register(self, index: int) -> ViewEstimate:
         """The view's registration, or why it failed; a registered view goes through the incremental adjustment

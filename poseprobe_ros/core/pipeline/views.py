@@ -28,6 +28,9 @@ class ViewEstimate:
     confidence: float
     """Trust in the pose, 0-1 (core/init/trust.py): a view is reported registered only at
     trust.accept_confidence or above."""
+    removed: bool = False
+    """The view was taken out (a stream keyframe that a better-spread frame replaced): listed for the record, used
+    by nothing."""
 
 
 @dataclass
@@ -67,6 +70,16 @@ class ViewSet:
         view.silhouette = silhouette_outline(mask, view.K) if mask.any() else None
         self._views.append(view)
         return len(self._views) - 1
+
+    def index_of(self, stamp: Stamp) -> int | None:
+        """The index of the view with this stamp (None: no such view)."""
+        return next((k for k, v in enumerate(self._views) if v.frame.stamp == stamp), None)
+
+    def remove(self, index: int, reason: str) -> None:
+        """Takes a view out for good: no pose, no matches, never retried; its index stays (the others keep theirs)."""
+        view = self._views[index]
+        view.estimate = ViewEstimate(view.frame.stamp, False, None, reason, 0, 0.0, removed=True)
+        view.matches, view.by_scene = {}, False
 
     def registered(self) -> list[int]:
         """Indices of the views that hold a pose, trusted or not."""
