@@ -92,3 +92,35 @@ def test_a_stream_that_stops_leaves_later_frames_without_arm_pose_and_says_so(tm
     assert not rec.arm[-1][0].ok
     assert status.arm.startswith("refused: 2 arm pose(s)") and "outside the flange poses' range" in status.arm
     assert not (tmp_path / "hand_eye.json").exists()
+
+
+def test_a_replaced_keyframe_keeps_the_views_indexed_as_the_matches_and_gets_no_arm_pose():
+    """A stream keyframe replaced for coverage stays in the pipeline's lists (removed): the arm cell keeps it in
+    place, so every pair's matches still meet their own views, gives it no flange pose and does not report it
+    missing; the calibration of the other views holds."""
+    import threading
+
+    from poseprobe_ros.core.arm import calibrate_arm_cell
+    from poseprobe_ros.core.types import Stamp
+    from poseprobe_ros.session.arm_cell import REPLACED, ArmCell, describe
+    from poseprobe_ros.session.status import StatusBoard
+
+    pipe = ArmPipeline(6)
+    pipe.views = [Stamp(100 + k, 0) for k in range(6)]
+    real = pipe.estimates()
+    replaced = Est(real[2].stamp, False, None, "replaced by keyframe 5: more coverage")
+    replaced.removed = True
+    pipe.estimates = lambda: [replaced if k == 2 else e for k, e in enumerate(real)]
+    pipe.candidate_estimates = pipe.estimates
+    cell = ArmCell(lambda: SessionConfig(), StatusBoard(lambda: None, lambda s: None, lambda level, text: None),
+                   threading.RLock(), "/arm/flange_pose")
+    for k, stamp in enumerate(pipe.views):
+        cell.offer(pose_stamped_from_matrix(pipe.scene.flanges[k], stamp, "base_link"))
+    views, base = cell.views(pipe)
+    assert len(views) == 6 and base == "base_link"
+    assert views[2].T_base_flange is None and views[2].arm_note == REPLACED
+    assert all(v.T_base_flange is not None and v.T_probe_camera is not None for k, v in enumerate(views) if k != 2)
+    pairs = [m for m in matches(pipe.scene) if 2 not in (m.i, m.j)]
+    calibration = calibrate_arm_cell(views, pairs, base)
+    assert calibration.ok and calibration.n_views == 5, calibration.reason
+    assert 2 not in calibration.T_base_camera and "view 2" not in describe(calibration)

@@ -22,6 +22,10 @@ from poseprobe_ros.session.config import SessionConfig
 from poseprobe_ros.session.status import StatusBoard
 
 
+REPLACED = "a replaced stream keyframe"
+"""The arm note of a view the stream replaced (keyframes.py, coverage): no keyframe, so no arm pose either."""
+
+
 class ArmCell:
     """The flange-pose track and the latest calibration; `text` is the diagnostics line."""
 
@@ -62,16 +66,18 @@ class ArmCell:
             self._inputs_key = b""
 
     def views(self, pipeline) -> tuple[list[ArmView], str]:
-        """The pipeline's views with their flange poses, and the base frame."""
+        """The pipeline's views (indexed as its pair matches) with their flange poses, and the base frame; a replaced
+        keyframe gets none."""
         estimates = pipeline.candidate_estimates()
         out = []
         with self._lock:
             frames = self.track.base_frames()
             for est, (K, silhouette, mask) in zip(estimates, pipeline.view_geometry()):
-                if getattr(est, "removed", False):  # a replaced stream keyframe is no keyframe any more
+                vision = est.T_probe_camera if est.registered else None
+                if getattr(est, "removed", False):  # listed so that the pairs' indices hold, but no keyframe now
+                    out.append(ArmView(est.stamp.to_tum(), None, REPLACED, None, est.reason, K, silhouette, mask))
                     continue
                 arm = self.track.at(stamp_to_ns(est.stamp))
-                vision = est.T_probe_camera if est.registered else None
                 out.append(ArmView(est.stamp.to_tum(), arm.T_base_flange, arm.how, vision, est.reason, K, silhouette,
                                    mask))
         return out, frames[0] if frames else ""
@@ -101,7 +107,8 @@ class ArmCell:
 
 def describe(calibration: ArmCalibration) -> str:
     """One diagnostics line: the calibration's figures or its refusal, and keyframes without an arm pose."""
-    missing = [f"view {k}: {s}" for k, s in sorted(calibration.source.items()) if s.startswith("no pose")]
+    missing = [f"view {k}: {s}" for k, s in sorted(calibration.source.items())
+               if s.startswith("no pose") and not s.endswith(REPLACED)]
     tail = ("; " + "; ".join(missing)) if missing else ""
     if not calibration.ok:
         return f"refused: {calibration.reason}{tail}"
