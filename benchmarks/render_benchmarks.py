@@ -487,6 +487,14 @@ def arm_cell_probe_centre() -> str:
     return block((before, after), arm_cell.probe_centre_table(load(before), load(after)))
 
 
+@renderer
+def stream_coverage() -> str:
+    """Generator sweeps in stream mode, keyframe replacement off and on: span of the sweep, errors, seconds."""
+    import stream_coverage as coverage
+
+    return block(("results_stream_coverage.json",), coverage.markdown_table(load("results_stream_coverage.json")))
+
+
 def latency_table(name: str) -> str:
     import latency
 
@@ -802,6 +810,8 @@ for _name, _table, _file in (("arm-cell-bags", arm_cell_table, "results_arm_cell
                              ("arm-cell-speed", arm_cell_table, "results_arm_cell_speed.json"),
                              ("arm-cell-7ea655b", arm_cell_table, "results_arm_cell_7ea655b.json"),
                              ("arm-cell-sweep", arm_cell_table, "results_arm_cell_sweep.json"),
+                             ("arm-cell-sweep-e40985b", arm_cell_table, "results_arm_cell_sweep_e40985b.json"),
+                             ("arm-cell-sweep-coverage", arm_cell_table, "results_arm_cell_sweep_coverage.json"),
                              ("arm-cell-frontier", arm_cell_table, "results_arm_cell_frontier.json"),
                              ("latency-replay", latency_table, "results_latency.json"),
                              ("latency-dds", latency_table, "results_latency_dds.json"),

@@ -1,6 +1,6 @@
 """Stream keyframes that cover the motion (issue 24, item 7): generator sweeps replayed in stream mode with
-keyframe replacement off (`selection.coverage_margin=0`, the selection before it) and on (the default), scored
-against the sweep's ground truth.
+keyframe replacement off (`selection.coverage_margin=0`, the default) and on (1.5), scored against the sweep's
+ground truth.
 
 Usage:
     .venv/bin/python benchmarks/stream_coverage.py [--seeds 300-302] [--work-dir DIR]
@@ -37,7 +37,8 @@ from trust_scenes import parse_seeds  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 KINDS = ["box", "can", "toy"]
-SETTINGS = {"fixed": ["--set", "selection.coverage_margin=0"], "coverage": []}
+SETTINGS = {"fixed": ["--set", "selection.coverage_margin=0"], "coverage": ["--set", "selection.coverage_margin=1.5"]}
+"""replay_bag's extra arguments per setting (at af88217, the first run, 1.5 was the default and "coverage" had none)."""
 
 
 def sweep_bag(seed: int, work: Path) -> Path:

@@ -32,7 +32,7 @@ probe_node:
     min_baseline_deg: 15.0  # Median triangulation angle (rotation removed) to the last keyframe for a new keyframe.
     still_gap_s: 0.5  # A frame stamped at least this long after the previous one is a still shot (an arm or a hand stopped to take it): it is kept without the baseline rule, since no closer frame follows; <= 0 turns this off.
     min_matches: 30  # Fewer verified matches than this to the last keyframe = overlap lost: accepted as a keyframe.
-    coverage_margin: 1.5  # With max_keyframes kept, a frame farther along the motion (image motion travelled) from every keyframe than this x the two closest keyframes are from each other replaces one of those two (not the first keyframe), so stream keyframes cover the whole motion; 0 turns replacement off.
+    coverage_margin: 0.0  # > 0: with max_keyframes kept, a frame farther along the motion (image motion travelled) from every keyframe than this x the two closest keyframes are from each other replaces one of those two (not the first keyframe), so stream keyframes cover the whole motion (1.5 was benchmarked).
     flange_frame: "tool0"  # The arm's flange frame: header.frame_id of ~/hand_eye (T_flange_camera).
     arm_gap_periods: 3.0  # A gap between neighbouring messages longer than this many median periods is not interpolated.
     arm_rot_sigma_deg: 0.05  # The arm's stated rotation accuracy (forward kinematics), prior of the per-view corrections.

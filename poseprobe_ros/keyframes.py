@@ -7,8 +7,8 @@ absolute floor and against the recent frames' median), and (3) its baseline to t
 last keyframe is large enough: the median triangulation angle of ORB matches after
 removing the relative rotation of the essential matrix (pure rotation gives ~0), unless the
 frame is a still shot, stamped `still_gap_s` after the previous frame (no closer frame follows
-it to wait for: an arm that stops for each shot). Once `max_keyframes` are kept, a later frame that lies farther
-along the motion from every keyframe than the two closest keyframes lie from each other replaces one of those two
+it to wait for: an arm that stops for each shot). With `coverage_margin` set, once `max_keyframes` are kept, a
+later frame that lies farther along the motion from every keyframe than the two closest keyframes lie from each other replaces one of those two
 (`coverage_margin`), so that the keyframes spread over the whole motion instead of its first stretch. How far
 along the motion a frame lies is the image motion travelled since the stream's start: the median angle between
 matched rays of consecutive measured frames, summed (ORB matches between far-apart views are too few and too
@@ -50,10 +50,12 @@ class KeyframeSelectionConfig:
     it): it is kept without the baseline rule, since no closer frame follows; <= 0 turns this off."""
     min_matches: int = field(default=30, metadata={"param": True, "range": (0, None)})
     """Fewer verified matches than this to the last keyframe = overlap lost: accepted as a keyframe."""
-    coverage_margin: float = field(default=1.5, metadata={"param": True, "range": (0.0, None)})
-    """With max_keyframes kept, a frame farther along the motion (image motion travelled) from every keyframe than
-    this x the two closest keyframes are from each other replaces one of those two (not the first keyframe), so
-    stream keyframes cover the whole motion; 0 turns replacement off."""
+    coverage_margin: float = field(default=0.0, metadata={"param": True, "range": (0.0, None)})
+    """> 0: with max_keyframes kept, a frame farther along the motion (image motion travelled) from every keyframe
+    than this x the two closest keyframes are from each other replaces one of those two (not the first keyframe),
+    so stream keyframes cover the whole motion (1.5 was benchmarked). Off by default: on a generator sweep of a can
+    the wider keyframes gave a view 9.6 deg off that the trust check passed (BENCHMARKS.md, "Stream keyframes that
+    cover the motion")."""
     n_features: int = 1500
     """ORB features per image for the baseline measurement."""
     work_width: int = 640

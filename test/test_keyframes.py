@@ -123,14 +123,15 @@ def _sweep(selector, positions, mask, img):
 
 @pytest.mark.parametrize("arc_deg", [150.0, 210.0])
 def test_stream_keyframes_replaced_for_coverage_span_the_whole_sweep(arc_deg):
-    """Without replacement six keyframes 15 deg apart end half-way through a sweep; with it they reach its end,
+    """Without replacement (the default) six keyframes 15 deg apart end half-way through a sweep; with it
+    (coverage_margin 1.5) they reach its end,
     keep its start and stay at least min_baseline_deg apart, within the budget."""
     img, mask = _textured()
     positions = np.linspace(0.0, arc_deg, 41)
     budget = KeyframeSelectionConfig(max_keyframes=6)
-    fixed = _sweep(_OnAnArc(replace(budget, coverage_margin=0.0)), positions, mask, img)
+    fixed = _sweep(_OnAnArc(budget), positions, mask, img)  # coverage_margin 0, the default
     assert len(fixed) == 6 and max(fixed.values()) < 0.6 * arc_deg
-    spread = _sweep(_OnAnArc(budget), positions, mask, img)
+    spread = _sweep(_OnAnArc(replace(budget, coverage_margin=1.5)), positions, mask, img)
     at = sorted(spread.values())
     assert len(at) == 6 and at[0] == 0.0
     assert at[-1] - at[0] >= 0.8 * arc_deg
@@ -140,7 +141,7 @@ def test_stream_keyframes_replaced_for_coverage_span_the_whole_sweep(arc_deg):
 def test_no_replacement_for_a_frame_that_adds_no_spread():
     """Full, and the camera comes back over keyframes already kept: nothing is replaced."""
     img, mask = _textured()
-    sel = _OnAnArc(KeyframeSelectionConfig(max_keyframes=3))
+    sel = _OnAnArc(KeyframeSelectionConfig(max_keyframes=3, coverage_margin=1.5))
     kept = _sweep(sel, [0.0, 20.0, 40.0], mask, img)
     assert len(kept) == 3
     sel.position = 30.0

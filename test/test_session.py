@@ -329,7 +329,7 @@ def test_stream_keyframes_full_a_frame_that_adds_spread_replaces_one():
     """Stream mode, three keyframes at most, shots 1 s apart along an arc: a frame far from every keyframe takes the
     place of one of the closest two (never the first); the pipeline drops that view, the array of keyframe poses
     and the status hold the three kept, and the counter says how many were replaced."""
-    selection = KeyframeSelectionConfig(max_keyframes=3, min_matches=0)
+    selection = KeyframeSelectionConfig(max_keyframes=3, min_matches=0, coverage_margin=1.5)
     s, rec, pipe = session(keyframe_mode="stream", selection=selection)
     s._scheduler.selector = ArcSelector(selection, [0.0, 20.0, 40.0, 50.0, 80.0, 85.0, 150.0])
     try:
