@@ -147,11 +147,10 @@ def test_a_removed_view_stays_listed_and_counts_for_nothing(capture, run):
     assert pipeline.remove_view(stamp, "replaced by keyframe X: more spread")
     pipeline.retry_unregistered()
     pipeline.refine(max_steps=1)
-    by_stamp = {e.stamp: e for e in pipeline.estimates()}
-    gone = by_stamp[stamp]
-    assert gone.removed and not gone.registered and gone.T_probe_camera is None and gone.reason.startswith("replaced")
-    for f in capture.frames[:2]:
-        kept = {e.stamp: e for e in pipeline.candidate_estimates()}[f.stamp]
+    gone = pipeline.estimates()[2]  # views in add order (another test adds a view with view 1's stamp after them)
+    assert gone.stamp == stamp and gone.removed and not gone.registered and gone.T_probe_camera is None
+    assert gone.reason.startswith("replaced")
+    for kept in pipeline.candidate_estimates()[:2]:
         assert not kept.removed and kept.registered and np.isfinite(kept.T_probe_camera).all()
     metrics = metrics_dict(pipeline.estimates(), {}, ground_truth=capture.ground_truth)
     row = next(v for v in metrics["views"] if v["stamp"] == stamp.to_tum())
