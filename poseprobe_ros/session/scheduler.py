@@ -59,8 +59,6 @@ class KeyframeScheduler:
         self._mask_topic = mask_topic
         self._lock = lock or threading.RLock()
         self.keyframes: list[KeyframeRecord] = []
-        self.replaced: list[dict] = []
-        """Keyframes a later stream frame replaced (coverage): stamp, the replacing frame's stamp, why."""
         self._next_index = 0
         self.steps_since_keyframe = 0
         self.refine_paused = False
@@ -137,8 +135,6 @@ class KeyframeScheduler:
             self._next_index += 1
             if old is not None:
                 self.keyframes.remove(old)
-                self.replaced.append({"stamp": old.frame.stamp.to_tum(), "by": item.frame.stamp.to_tum(),
-                                      "reason": verdict.decision.reason})
             self.keyframes.append(record)
             self.steps_since_keyframe = 0
             self.refine_paused = False
@@ -163,7 +159,6 @@ class KeyframeScheduler:
     def reset(self) -> None:
         with self._lock:
             self.keyframes = []
-            self.replaced = []
             self._next_index = 0
             self.steps_since_keyframe = 0
             self.refine_paused = False
