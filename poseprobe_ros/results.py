@@ -73,9 +73,9 @@ def metrics_dict(estimates, stage_times: dict[str, float], config=None, ground_t
         for view, why in zip(views, evidence):
             view["trust"] = why
     for view, e in zip(views, estimates):
-        if getattr(e, "removed", False):  # a replaced stream keyframe: listed, not a view any more
+        if e.removed:  # a replaced stream keyframe: listed, not a view any more
             view["removed"] = True
-    kept = [e for e in estimates if not getattr(e, "removed", False)]
+    kept = [e for e in estimates if not e.removed]
     out = {"n_views": len(kept), "n_registered": sum(bool(e.registered) for e in kept), "views": views,
            "stage_times_s": {k: float(v) for k, v in stage_times.items()}}
     if ground_truth is not None and ground_truth.T_world_camera:

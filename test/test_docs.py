@@ -47,7 +47,7 @@ class _Pipeline:
 
     def estimates(self):
         return [SimpleNamespace(stamp=s, registered=True, T_probe_camera=_camera(k), reason="registered",
-                                n_inliers=50, confidence=0.9) for k, s in enumerate(self.stamps)]
+                                n_inliers=50, confidence=0.9, removed=False) for k, s in enumerate(self.stamps)]
 
     def probe_mesh(self, resolution: int):
         verts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=np.float64)

@@ -27,6 +27,7 @@ class Est:
     reason: str = ""
     n_inliers: int = 0
     confidence: float = 1.0
+    removed: bool = False
 
 
 class ScriptedPipeline:

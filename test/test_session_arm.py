@@ -108,8 +108,7 @@ def test_a_replaced_keyframe_keeps_the_views_indexed_as_the_matches_and_gets_no_
     pipe = ArmPipeline(6)
     pipe.views = [Stamp(100 + k, 0) for k in range(6)]
     real = pipe.estimates()
-    replaced = Est(real[2].stamp, False, None, "replaced by keyframe 5: more coverage")
-    replaced.removed = True
+    replaced = Est(real[2].stamp, False, None, "replaced by keyframe 5: more coverage", removed=True)
     pipe.estimates = lambda: [replaced if k == 2 else e for k, e in enumerate(real)]
     pipe.candidate_estimates = pipe.estimates
     cell = ArmCell(lambda: SessionConfig(), StatusBoard(lambda: None, lambda s: None, lambda level, text: None),

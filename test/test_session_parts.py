@@ -37,7 +37,8 @@ def estimate(sec: int, x: float = 0.0, registered: bool = True):
     T = np.eye(4)
     T[:3, 3] = [x, 0.0, 1.0]
     return SimpleNamespace(stamp=Stamp(sec, 0), registered=registered, T_probe_camera=T if registered else None,
-                           reason="" if registered else "PnP failed", n_inliers=10, confidence=1.0)
+                           reason="" if registered else "PnP failed", n_inliers=10, confidence=1.0,
+                           removed=False)
 
 
 class Holder:

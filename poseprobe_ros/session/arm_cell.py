@@ -74,7 +74,7 @@ class ArmCell:
             frames = self.track.base_frames()
             for est, (K, silhouette, mask) in zip(estimates, pipeline.view_geometry()):
                 vision = est.T_probe_camera if est.registered else None
-                if getattr(est, "removed", False):  # listed so that the pairs' indices hold, but no keyframe now
+                if est.removed:  # listed so that the pairs' indices hold, but no keyframe now
                     out.append(ArmView(est.stamp.to_tum(), None, REPLACED, None, est.reason, K, silhouette, mask))
                     continue
                 arm = self.track.at(stamp_to_ns(est.stamp))

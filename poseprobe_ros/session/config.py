@@ -116,6 +116,11 @@ class SessionConfig:
         if not self.flange_frame:
             raise ConfigError("flange_frame: must not be empty")
 
+    def replaces_keyframes(self, forced: bool) -> bool:
+        """Whether a frame that comes once max_keyframes are kept may still replace one (stream mode with
+        selection.coverage_margin set; a forced frame is never judged by coverage)."""
+        return self.keyframe_mode == "stream" and self.selection.coverage_margin > 0 and not forced
+
     def pipeline_config(self) -> PipelineConfig:
         """The pipeline's settings with the session's device and acceptance threshold."""
         trust = replace(self.pipeline.trust, accept_confidence=self.accept_confidence)

@@ -123,7 +123,7 @@ class InputGate:
             still = cfg.keyframe_mode == "stream" and is_still_shot(gap_s, cfg.selection)
             kept, busy = self._held()
             # stream keyframes full: a frame may still replace one for coverage (keyframes.py), so it is judged
-            replaceable = cfg.keyframe_mode == "stream" and cfg.selection.coverage_margin > 0 and not forced
+            replaceable = cfg.replaces_keyframes(forced)
             if cfg.keyframe_mode == "views" or still:
                 room = cfg.selection.max_keyframes - kept - len(self.queue) - busy
                 if room <= 0 and replaceable:

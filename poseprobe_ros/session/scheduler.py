@@ -100,7 +100,7 @@ class KeyframeScheduler:
         frame = item.frame
         self.last_selection = time.monotonic()
         full = self.is_full()
-        if full and (cfg.keyframe_mode != "stream" or cfg.selection.coverage_margin <= 0 or item.forced):
+        if full and not cfg.replaces_keyframes(item.forced):
             return Verdict(False, counter="dropped_keyframes_full")
         if cfg.keyframe_mode == "stream":
             decision = self.selector.consider(frame.rgb, frame.mask, frame.camera, force=item.forced, gap_s=item.gap_s,
