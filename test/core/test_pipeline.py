@@ -3,6 +3,7 @@ no ground-truth leakage (identical poses without it), bad views reported with a 
 from __future__ import annotations
 
 import copy
+from dataclasses import replace
 import time
 
 import numpy as np
@@ -119,18 +120,18 @@ def test_a_view_taken_back_gets_the_full_image_matches_hypothesis(capture, monke
     from poseprobe_ros.core.pipeline.adjustment import PoseAdjuster
 
     real = PoseAdjuster._disagreement
-    refused_once = []
+    refused = []
 
-    def first_probe_pose_refused(self, index, others):
-        if index == 2 and not refused_once:
-            refused_once.append(index)
+    def probe_poses_refused(self, index, others):
+        if index == 2 and not self._views[index].by_scene:  # every probe-based hypothesis of view 2
+            refused.append(index)
             return "refused for the test"
         return real(self, index, others)
 
-    monkeypatch.setattr(PoseAdjuster, "_disagreement", first_probe_pose_refused)
+    monkeypatch.setattr(PoseAdjuster, "_disagreement", probe_poses_refused)
     run = estimate_capture(capture.frames, PipelineConfig(), max_steps=0)
     view = run.pipeline.candidate_estimates()[2]
-    assert refused_once == [2] and view.registered, view.reason
+    assert refused and view.registered, view.reason
     assert view.reason.startswith("registered by full-image matches") and "refused for the test" in view.reason
     ev = evaluate_poses([(e.stamp, e.T_probe_camera) for e in run.pipeline.candidate_estimates()], capture.ground_truth)
     assert ev.by_alignment["umeyama"].rot_deg[view.stamp.to_tum()] < ROT_BOUND_DEG
@@ -156,3 +157,54 @@ def test_a_removed_view_stays_listed_and_counts_for_nothing(capture, run):
     row = next(v for v in metrics["views"] if v["stamp"] == stamp.to_tum())
     assert row["removed"] and metrics["n_views"] == len(pipeline.estimates()) - 1
     assert stamp.to_tum() not in (metrics["pose_errors"] or {}).get("missing", [])
+
+
+def _with_rival(monkeypatch, degrees: float) -> None:
+    """View 2's registration offers as its rival its own pose orbited about the probe's x axis by `degrees`; the
+    other views' registrations offer no rival."""
+    from scipy.spatial.transform import Rotation
+
+    from poseprobe_ros.core.pipeline.registrar import ViewRegistrar
+
+    real = ViewRegistrar._register_by_probe
+
+    def with_rival(self, index, posed):
+        hypotheses = real(self, index, posed)
+        if index != 2:
+            return hypotheses[:1]
+        orbit = np.eye(4)
+        orbit[:3, :3] = Rotation.from_rotvec([np.radians(degrees), 0.0, 0.0]).as_matrix()
+        rival = replace(hypotheses[0], T_probe_camera=orbit @ hypotheses[0].T_probe_camera, reason="the test's rival")
+        return [hypotheses[0], rival]
+
+    monkeypatch.setattr(ViewRegistrar, "_register_by_probe", with_rival)
+
+
+def test_competing_hypotheses_are_adjusted_and_the_evidence_decides(capture, monkeypatch):
+    """A view with two pose hypotheses (issue 22, item 4): both go through the adjustment and the one that explains
+    the probe's evidence best is kept (a rival 10 deg off is taken back, costlier, or adjusted to the same pose);
+    the reason and the evidence name both, and the kept pose is right."""
+    _with_rival(monkeypatch, 10.0)
+    run = estimate_capture(capture.frames, PipelineConfig(), max_steps=0)
+    view = run.pipeline.candidate_estimates()[2]
+    assert view.registered and "the test's rival" in view.reason and "rival" in view.reason.split(";", 1)[1]
+    weighed = run.pipeline.trust_evidence()[2]["hypotheses"]
+    assert len(weighed) == 2 and sum(h["chosen"] for h in weighed) == 1, weighed
+    kept, other = sorted(weighed, key=lambda h: not h["chosen"])
+    assert kept["cost"] is not None and (other["cost"] is None or kept["cost"] <= other["cost"]), weighed
+    ev = evaluate_poses([(e.stamp, e.T_probe_camera) for e in run.pipeline.candidate_estimates()], capture.ground_truth)
+    # not the rival's 10 deg: before refinement (max_steps=0) this bag's view 2 is 3.9 deg off with or without it
+    assert ev.by_alignment["umeyama"].rot_deg[view.stamp.to_tum()] < 5.0
+
+
+def test_hypotheses_that_stay_apart_at_equal_cost_refuse_the_view(capture, monkeypatch):
+    """Where neither hypothesis wins (forced: any gap counts as apart, no cost ratio suffices), the view is refused
+    as ambiguous with both costs in the reason, and the other views keep their poses."""
+    _with_rival(monkeypatch, 0.5)
+    config = PipelineConfig()
+    config.pnp.hypothesis_deg, config.pnp.hypothesis_cost_ratio = -1.0, 0.0
+    run = estimate_capture(capture.frames, config, max_steps=0)
+    views = run.pipeline.candidate_estimates()
+    assert not views[2].registered and "ambiguous: 2 pose hypotheses" in views[2].reason, views[2].reason
+    assert " vs " in views[2].reason and "waiting for more posed views" in views[2].reason
+    assert all(e.registered and np.isfinite(e.T_probe_camera).all() for e in views[:2]), [e.reason for e in views]

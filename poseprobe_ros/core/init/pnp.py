@@ -44,6 +44,15 @@ class PnPConfig:
     pose can be off until it is adjusted. Measured on the trust benchmark's development seeds 1020-1039 (final
     poses, `evidence.tangency_deg`): right views at most 0.18 deg where no wrong view shares their set, so 3 deg
     is about 17x the worst; wrong views that pass it measure 0.06-1.8 deg (BENCHMARKS.md, Trust)."""
+    hypothesis_deg: float = 2.0
+    """A view's PnP and relative-pose candidates that both fit the silhouettes and have the support above, yet
+    differ by more than this (deg), are both kept: each is adjusted with the posed views and the adjustments
+    decide (core/pipeline/adjustment.py), instead of the candidate with a few more agreeing matches winning
+    silently. 2 deg: the benchmark's line between a right and a wrong view."""
+    hypothesis_cost_ratio: float = 0.8
+    """Of two adjusted hypotheses still more than hypothesis_deg apart, one wins only if its cost over the probe's
+    own evidence (matches and silhouettes, probe_evidence_cost) is at most this times the other's; otherwise the
+    view is refused as ambiguous and retried when more views are posed."""
 
 
 @dataclass

@@ -73,6 +73,9 @@ class Registration:
     """Of those, the ones whose ray hit the probe."""
     per_view_inliers: dict[int, np.ndarray] = field(default_factory=dict)
     """Posed-view index -> [N_matches] bool: match was a lifted PnP inlier."""
+    rival: tuple[np.ndarray, str] | None = None
+    """(T_probe_camera, how it was found) of the other candidate when both fit the silhouettes and have the support
+    of a registration but differ by more than pnp.hypothesis_deg: not decided here, the pipeline adjusts both."""
 
 
 def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, Matches], sdf_fn: SdfFn,
@@ -108,18 +111,21 @@ def register_view(K_new: np.ndarray, posed: list[PosedView], matches: dict[int, 
 
     lifted = _lift_matches(posed, matches, lift_fn)
     res = solve_pnp(lifted.points, lifted.uv, K_new, probe_radius, pnp_config, seed=seed)
+    rival = None
     if use_relative_pose:
-        _prefer_relative_pose(res, K_new, posed, matches, lift_fn, tangency_deg, cfg)
+        rival = _prefer_relative_pose(res, K_new, posed, matches, lift_fn, tangency_deg, cfg)
     if res.ok:
         support = epipolar_support(res.T_probe_camera, K_new, posed, matches)
         if support < cfg.min_support:
             res.ok = False
             res.reason = (f"weak registration: {support} matches agree with the pose epipolarly "
                           f"(< {cfg.min_support}); waiting for more posed views")
-    if not res.ok and lifted.n_matches == 0:
-        res.reason = "no probe matches with any registered view"
+    if not res.ok:
+        rival = None
+        if lifted.n_matches == 0:
+            res.reason = "no probe matches with any registered view"
     return Registration(pnp=res, n_matches=lifted.n_matches, n_lifted=len(lifted.points),
-                        per_view_inliers=_per_view_inliers(res, lifted, K_new, posed, matches))
+                        per_view_inliers=_per_view_inliers(res, lifted, K_new, posed, matches), rival=rival)
 
 
 @dataclass
@@ -159,21 +165,24 @@ def _lift_matches(posed: list[PosedView], matches: dict[int, Matches], lift_fn: 
 
 
 def _prefer_relative_pose(res: PnPResult, K_new: np.ndarray, posed: list[PosedView], matches: dict[int, Matches],
-                          lift_fn: LiftFn, tangency_deg: Callable[[np.ndarray], float], cfg: PnPConfig) -> None:
+                          lift_fn: LiftFn, tangency_deg: Callable[[np.ndarray], float],
+                          cfg: PnPConfig) -> tuple[np.ndarray, str] | None:
     """Replaces the PnP result in place by the relative-pose candidate when that one agrees with the silhouettes
     and explains more matches epipolarly: a shape-independent alternative for lifted points on a wrong shape (a
-    can seen as a cuboid)."""
+    can seen as a cuboid). Returns the candidate not taken when it is a live rival (Registration.rival)."""
     pnp_tangency = tangency_deg(res.T_probe_camera) if res.ok else 0.0
     pnp_consistent = res.ok and pnp_tangency <= cfg.max_tangency_deg
     # epipolar geometry with the best-matched posed view, scaled by the probe
     best = max(posed, key=lambda v: len(matches.get(v.index, ())), default=None)
     if best is None or len(matches.get(best.index, ())) < 12:
-        return
+        return None
     cand = relative_pose_candidate(best, matches[best.index], K_new, lift_fn)
     if cand is None or tangency_deg(cand) > cfg.max_tangency_deg:
-        return
+        return None
     n_rel = epipolar_support(cand, K_new, posed, matches)
     n_pnp = epipolar_support(res.T_probe_camera, K_new, posed, matches) if pnp_consistent else 0
+    pnp = (res.T_probe_camera, f"PnP: {int(res.inliers.sum())} inliers, {n_pnp} epipolar inliers") if res.ok else None
+    rel = (cand, f"relative pose with view {best.index}: {n_rel} epipolar inliers")
     if n_rel > n_pnp and n_rel >= cfg.min_inliers:
         why = "" if pnp_consistent else f"; PnP alone: {res.reason}"
         if res.ok and not pnp_consistent:
@@ -181,6 +190,13 @@ def _prefer_relative_pose(res: PnPResult, K_new: np.ndarray, posed: list[PosedVi
         res.ok = True
         res.T_probe_camera = cand
         res.reason = f"registered by relative pose ({n_rel} vs {n_pnp} epipolar inliers{why})"
+        other, n_other = (pnp if pnp_consistent else None), n_pnp
+    else:
+        other, n_other = rel, n_rel
+    if other is None or n_other < cfg.min_support:
+        return None
+    gap = se3.rotation_angle_deg(other[0][:3, :3], res.T_probe_camera[:3, :3])
+    return other if gap > cfg.hypothesis_deg else None
 
 
 def _per_view_inliers(res: PnPResult, lifted: _LiftedMatches, K_new: np.ndarray, posed: list[PosedView],

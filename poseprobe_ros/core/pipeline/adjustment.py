@@ -2,13 +2,16 @@
 take-back of a newly registered view that still disagrees with the others after it."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from scipy.spatial import cKDTree
 
 from ..config import PipelineConfig
 from ..init.registration import lift_pixels
 from ..init.silhouette import worst_tangency_deg
-from ..optim.bundle_adjust import adjust_with_scene_pull, bundle_adjust
+from ..geometry.se3 import rotation_angle_deg
+from ..optim.bundle_adjust import adjust_with_scene_pull, bundle_adjust, probe_evidence_cost
 from .matches import MatchCache
 from .shape import ProbeShape
 from .timing import StageTimer
@@ -94,6 +97,81 @@ class PoseAdjuster:
                                          f"view {view.frame.stamp}: {why} ({estimate.reason})",
                                          estimate.n_inliers, 0.0)
 
+    def adjust_hypotheses(self, index: int, hypotheses: list[ViewEstimate]) -> bool:
+        """adjust_with for each of a view's competing poses, from the same start; keeps the one the adjustments
+        clearly prefer, else takes the view back as ambiguous (it is tried again when more views are posed) and
+        returns True.
+
+        Clearly: the only one the adjustment does not take back; or, both kept, they end within pnp.hypothesis_deg
+        of each other (one answer; the lower cost is kept), or one's cost over the probe's own evidence is at most
+        pnp.hypothesis_cost_ratio times the other's. The view's `hypotheses` record what was weighed."""
+        view = self._views[index]
+        start = self._snapshot(index)
+        outcomes = []
+        for hypothesis in hypotheses:
+            self._restore(start)
+            self.adjust_with(index, hypothesis)
+            cost = self._probe_cost() if view.estimate.registered else float("inf")
+            outcomes.append((self._snapshot(index), cost))
+        kept = [k for k, (_, cost) in enumerate(outcomes) if np.isfinite(cost)]
+        order = sorted(kept, key=lambda k: outcomes[k][1]) or [0]
+        best = order[0]
+        gap = _largest_rotation_gap(outcomes[order[0]][0], outcomes[order[1]][0]) if len(order) > 1 else 0.0
+        cfg = self.config.pnp
+        ambiguous = (len(order) > 1 and gap > cfg.hypothesis_deg
+                     and outcomes[best][1] > cfg.hypothesis_cost_ratio * outcomes[order[1]][1])
+        view.hypotheses = [{"reason": h.reason, "cost": round(c, 1) if np.isfinite(c) else None,
+                            "adjusted": bool(np.isfinite(c)), "chosen": k == best and bool(np.isfinite(c))
+                            and not ambiguous}
+                           for k, (h, (_, c)) in enumerate(zip(hypotheses, outcomes))]
+        if not ambiguous:
+            self._restore(outcomes[best][0])
+            if len(order) > 1:
+                other = order[1]
+                view.estimate.reason += (f"; chosen over its rival ({hypotheses[other].reason}): probe evidence cost "
+                                         f"{outcomes[best][1]:.1f} vs {outcomes[other][1]:.1f}, adjusted poses "
+                                         f"{gap:.1f} deg apart")
+            elif view.estimate.registered:
+                rival = next(k for k in range(len(hypotheses)) if k != best)
+                view.estimate.reason += (f"; its rival ({hypotheses[rival].reason}) was taken back: "
+                                         f"{outcomes[rival][0]['estimates'][index].reason}")
+            return False
+        self._restore(start)
+        costs = " vs ".join(f"{outcomes[k][1]:.1f}" for k in order)
+        view.matches, view.by_scene = {}, False
+        view.estimate = ViewEstimate(view.frame.stamp, False, None,
+                                     f"view {view.frame.stamp}: ambiguous: {len(order)} pose hypotheses adjust to "
+                                     f"poses {gap:.1f} deg apart (> {cfg.hypothesis_deg:g}) that explain the probe's "
+                                     f"matches and silhouettes about equally (cost {costs}; the better must be <= "
+                                     f"{cfg.hypothesis_cost_ratio:g}x the other): waiting for more posed views",
+                                     hypotheses[0].n_inliers, 0.0)
+        return True
+
+    def _probe_cost(self) -> float:
+        """probe_evidence_cost of the registered poses: their probe matches and silhouettes, each truncated."""
+        reg = self._views.registered()
+        return probe_evidence_cost(self._views.poses(reg), self._views.intrinsics(reg), self._views.pair_matches(),
+                                   {k: self._views[k].silhouette for k in reg}, self.config.bundle_adjust)
+
+    def _snapshot(self, index: int) -> dict:
+        """Everything adjust_with changes: every view's estimate (pose copied), the new view's matches, and the
+        adjuster's and the trust's state."""
+        view = self._views[index]
+        estimates = {k: replace(v.estimate, T_probe_camera=None if v.estimate.T_probe_camera is None
+                                else v.estimate.T_probe_camera.copy()) for k, v in enumerate(self._views)}
+        return {"estimates": estimates, "matches": dict(view.matches), "by_scene": view.by_scene, "index": index,
+                "structure": self._structure, "adjusted": self._adjusted_views, "pull": self._trust.scene_pull}
+
+    def _restore(self, snapshot: dict) -> None:
+        """Puts back a _snapshot (copies again, so that a snapshot can be restored more than once)."""
+        for k, est in snapshot["estimates"].items():
+            self._views[k].estimate = replace(est, T_probe_camera=None if est.T_probe_camera is None
+                                              else est.T_probe_camera.copy())
+        view = self._views[snapshot["index"]]
+        view.matches, view.by_scene = dict(snapshot["matches"]), snapshot["by_scene"]
+        self._structure, self._adjusted_views = snapshot["structure"], snapshot["adjusted"]
+        self._trust.scene_pull = snapshot["pull"]
+
     def _disagreement(self, index: int, others: list[int]) -> str:
         """Why the adjusted view disagrees with the other registered views ('' when it does not): its silhouette's
         epipolar tangency with theirs, then (three views or more) the visual hull of them all."""
@@ -134,6 +212,14 @@ class PoseAdjuster:
         rays = np.c_[uv, np.ones(len(uv))] @ np.linalg.inv(v.K).T @ T[:3, :3].T
         pts = np.where(ok[:, None], T[:3, 3] + depth[:, None] * rays, pts)
         return pts, hit | ok
+
+
+def _largest_rotation_gap(a: dict, b: dict) -> float:
+    """The largest rotation (deg) between two snapshots' poses of the views posed in both."""
+    gaps = [rotation_angle_deg(ea.T_probe_camera[:3, :3], b["estimates"][k].T_probe_camera[:3, :3])
+            for k, ea in a["estimates"].items()
+            if ea.registered and b["estimates"][k].registered]
+    return max(gaps, default=0.0)
 
 
 def _local(from_views: int, n_views: int) -> bool:

@@ -104,11 +104,16 @@ class PoseProbePipeline:
         (which may take it back) before this returns."""
         view = self._views[index]
         try:
-            estimate = self._registrar.register(index)
+            hypotheses = self._registrar.register(index)
         except RegistrationError as exc:
             return ViewEstimate(view.frame.stamp, False, None, str(exc), 0, 0.0)
         by_probe = not view.by_scene
-        self._adjuster.adjust_with(index, estimate)
+        if len(hypotheses) > 1:
+            if self._adjuster.adjust_hypotheses(index, hypotheses):
+                return view.estimate  # ambiguous: refused with the hypotheses named; retried with more views
+        else:
+            view.hypotheses = []
+            self._adjuster.adjust_with(index, hypotheses[0])
         if view.estimate.registered or not by_probe or not self._views.registered():
             return view.estimate
         # the probe's matches gave a pose the silhouettes refuse (a probe whose faces look alike, a wrong turn): the

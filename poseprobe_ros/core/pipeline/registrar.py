@@ -33,8 +33,9 @@ class ViewRegistrar:
         self._lift = lift_fn
         self._timer = timer
 
-    def register(self, index: int) -> ViewEstimate:
-        """The view's estimate (registered) from the probe's mask and the other registered views."""
+    def register(self, index: int) -> list[ViewEstimate]:
+        """The view's pose hypotheses (registered estimates) from the probe's mask and the other registered views,
+        the preferred first: one, or two where its PnP and relative-pose candidates disagree and both fit."""
         view = self._views[index]
         stamp = view.frame.stamp
         n_px = int(view.mask.sum())
@@ -46,7 +47,7 @@ class ViewRegistrar:
                                     f"differ in size")
         posed = [k for k in self._views.registered() if k != index]
         if not posed:
-            return self._register_first(index)
+            return [self._register_first(index)]
         return self._register_by_probe(index, posed)
 
     def register_by_scene(self, index: int, why: str) -> ViewEstimate:
@@ -67,7 +68,7 @@ class ViewRegistrar:
         return ViewEstimate(view.frame.stamp, True, res.T_probe_camera, f"mask alignment (IoU {res.iou:.3f})",
                             0, float(res.iou))
 
-    def _register_by_probe(self, index: int, posed: list[int]) -> ViewEstimate:
+    def _register_by_probe(self, index: int, posed: list[int]) -> list[ViewEstimate]:
         view = self._views[index]
         matches = {k: self._matches.probe(k, index) for k in posed}
         with self._timer.stage("pnp"):
@@ -78,11 +79,16 @@ class ViewRegistrar:
                                 new_silhouette=view.silhouette)
         if not reg.pnp.ok:
             why = f"{reg.pnp.reason} ({reg.n_matches} probe matches, {reg.n_lifted} on the probe)"
-            return self._register_by_scene(index, posed, matches, why)
+            return [self._register_by_scene(index, posed, matches, why)]
         view.matches = {k: matches[k].subset(reg.per_view_inliers[k]) for k in posed}
-        return ViewEstimate(view.frame.stamp, True, reg.pnp.T_probe_camera,
-                            f"{reg.pnp.reason}: {reg.pnp.n_inliers} inliers, {reg.pnp.median_px:.2f} px median",
-                            reg.pnp.n_inliers, reg.pnp.inlier_ratio)
+        preferred = ViewEstimate(view.frame.stamp, True, reg.pnp.T_probe_camera,
+                                 f"{reg.pnp.reason}: {reg.pnp.n_inliers} inliers, {reg.pnp.median_px:.2f} px median",
+                                 reg.pnp.n_inliers, reg.pnp.inlier_ratio)
+        if reg.rival is None:
+            return [preferred]
+        T_rival, how = reg.rival
+        return [preferred, ViewEstimate(view.frame.stamp, True, T_rival, f"registered by {how}", reg.pnp.n_inliers,
+                                        reg.pnp.inlier_ratio)]
 
     def _register_by_scene(self, index: int, posed: list[int], matches: dict[int, Matches], why: str) -> ViewEstimate:
         """A view the probe's matches could not pose: the full-image matches with a posed view give its rotation and

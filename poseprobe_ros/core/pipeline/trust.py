@@ -75,7 +75,8 @@ class ViewTrust:
             tangency = worst_tangency_deg(poses[k], self._views[k].silhouette, others)
             self._evidence[k] = {"views": len(clean), "hull_coverage": round(coverage, 4), "support": support[k],
                                  "conflicts": conflicts[k], "tangency_deg": round(tangency, 3),
-                                 "scene_pull": round(pull, 3) if pull is not None and k in pulled else None}
+                                 "scene_pull": round(pull, 3) if pull is not None and k in pulled else None,
+                                 "hypotheses": self._views[k].hypotheses}
 
     def _probe_support(self, reg: list[int], poses: dict[int, np.ndarray]) -> dict[int, int]:
         """Per view, the stored probe matches that agree epipolarly with its pose and its partner's."""

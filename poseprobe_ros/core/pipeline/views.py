@@ -44,6 +44,7 @@ class PipelineView:
     matches: dict[int, Matches] = field(default_factory=dict)  # registered index -> inlier matches (a=that view)
     silhouette: Silhouette | None = None  # outline of the undistorted mask (epipolar tangency)
     by_scene: bool = False  # registered from full-image matches (too few probe matches)
+    hypotheses: list[dict] = field(default_factory=list)  # competing poses last weighed (adjust_hypotheses)
 
 
 class ViewSet:
