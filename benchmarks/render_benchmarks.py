@@ -429,6 +429,29 @@ def trust_tangency() -> str:
 
 
 @renderer
+def trust_hypotheses() -> str:
+    """Fresh seeds before and with competing hypotheses (pnp.hypothesis_deg), then every view whose registration
+    weighed two: each one's probe-evidence cost after its adjustment (none: taken back) and what was decided."""
+    before, after = "results_trust_fresh_base.json", "results_trust_fresh.json"
+    rows = []
+    for scene in load(after)["scenes"]:
+        for k, v in enumerate(scene["views"]):
+            weighed = (v.get("evidence") or {}).get("hypotheses") or []
+            if weighed:
+                costs = " / ".join("taken back" if h["cost"] is None else f"{h['cost']:.1f}" for h in weighed)
+                outcome = next((f"hypothesis {n + 1} kept" for n, h in enumerate(weighed) if h["chosen"]), "")
+            elif "ambiguous:" in v["reason"]:
+                costs = re.search(r"\(cost ([^;]+);", v["reason"]).group(1).replace(" vs ", " / ")
+                outcome = "refused: ambiguous"
+            else:
+                continue
+            err = v.get("candidate_rot_deg")
+            rows.append([scene["seed"], scene["probe"], k, v["verdict"], "-" if err is None else f(err), costs, outcome])
+    weighed = table(["seed", "probe", "view", "verdict", "candidate error deg", "cost per hypothesis", "decided"], rows)
+    return "\n\n".join([block((before, after), trust_report.compare(RESULTS / before, RESULTS / after)), weighed])
+
+
+@renderer
 def trust_loop_overrule() -> str:
     """The loop overrule of the pull (04ec074, taken back): both held-back sets, before and with it."""
     return "\n\n".join([
