@@ -105,7 +105,7 @@ class _Features:
     desc: object  # np.ndarray (sift) or torch.Tensor (xfeat)
     in_probe: np.ndarray  # [N] bool
     image_size: tuple[int, int]  # (W, H) of the image the features were extracted on
-    scale: np.ndarray = None  # [2] per axis (u, v): extraction image = (input - offset) * scale
+    scale: float = 1.0  # extraction image = (input - offset) * scale
     offset: np.ndarray = None  # [2]
     score: np.ndarray = None  # [N] detector score (higher: more distinctive); None for SIFT
 
@@ -113,18 +113,6 @@ class _Features:
 def _extraction_uv(f: "_Features", idx) -> np.ndarray:
     """Keypoints of f back in the coordinates of the image they were extracted on (crop, resized)."""
     return (f.uv[idx] - f.offset + 0.5) * f.scale - 0.5
-
-
-def probe_crop(probe: np.ndarray, crop_px: int, margin: float) -> tuple[tuple[int, int, int, int], tuple[int, int]]:
-    """The crop around a (dilated) probe mask that features are extracted on: (r0, r1, c0, c1) with `margin` x its
-    longer side added (clipped to the image), and its resized (width, height), the longer side crop_px."""
-    rows, cols = np.nonzero(probe)
-    r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
-    m = margin * max(r1 - r0, c1 - c0)
-    r0, c0 = int(max(0, r0 - m)), int(max(0, c0 - m))
-    r1, c1 = int(min(probe.shape[0], r1 + m)), int(min(probe.shape[1], c1 + m))
-    s = crop_px / max(r1 - r0, c1 - c0)
-    return (r0, r1, c0, c1), (max(1, round((c1 - c0) * s)), max(1, round((r1 - r0) * s)))
 
 
 def _dilate(mask: np.ndarray, px: int) -> np.ndarray:
@@ -272,14 +260,17 @@ class Matcher:
         if key in self._cache:
             return self._cache[key]
         probe = _dilate(mask, self.config.mask_dilation_px)
-        offset, scale = np.zeros(2), np.ones(2)
+        offset, scale = np.zeros(2), 1.0
         if self.config.probe_crop_px > 0 and probe.any():
-            (r0, r1, c0, c1), size = probe_crop(probe, self.config.probe_crop_px, self.config.crop_margin)
-            # each axis's own scale: the rounded size makes the shorter axis's differ from the longer's (up to 0.2
-            # input px at the crop's far edge, a sub-pixel error shared by a view's matches)
-            scale = np.array([size[0] / (c1 - c0), size[1] / (r1 - r0)])
-            rgb = cv2.resize(rgb[r0:r1, c0:c1], size, interpolation=cv2.INTER_CUBIC if scale.max() > 1
-                             else cv2.INTER_AREA)
+            rows, cols = np.nonzero(probe)
+            r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+            m = self.config.crop_margin * max(r1 - r0, c1 - c0)
+            r0, c0 = int(max(0, r0 - m)), int(max(0, c0 - m))
+            r1, c1 = int(min(mask.shape[0], r1 + m)), int(min(mask.shape[1], c1 + m))
+            scale = self.config.probe_crop_px / max(r1 - r0, c1 - c0)
+            crop = rgb[r0:r1, c0:c1]
+            rgb = cv2.resize(crop, (max(1, round((c1 - c0) * scale)), max(1, round((r1 - r0) * scale))),
+                             interpolation=cv2.INTER_CUBIC if scale > 1 else cv2.INTER_AREA)
             offset = np.array([c0, r0], dtype=np.float64)
         if self.backend == "aliked":
             extractor, _, dev = self._aliked_models()

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from poseprobe_ros.core.errors import ConfigError
-from poseprobe_ros.core.init.matching import Matcher, MatcherConfig, probe_crop, unrotate_uv
+from poseprobe_ros.core.init.matching import Matcher, MatcherConfig, unrotate_uv
 
 
 def _textured(seed=0, shape=(360, 480)):
@@ -36,28 +36,6 @@ def test_sift_matches_follow_the_warp_and_stay_in_mask(crop):
     assert ((mt.confidence >= 0) & (mt.confidence <= 1)).all()
     # scene region finds at least as many
     assert len(m.match(0, a, mask_a, 1, b, mask_b, region="scene")) >= len(mt)
-
-
-def test_crop_keypoints_map_back_to_the_input_pixels_on_both_axes():
-    """Keypoints found on the resized probe crop come back to the input image exactly on each axis: the crop's
-    extraction-image corners are its corners in the input (the shorter side's rounding is its own scale)."""
-    mask = np.zeros((360, 480), bool)
-    mask[101:178, 150:337] = True  # 77 x 187 px: the shorter side's resized size is rounded
-    seen = {}
-
-    class CornerDetector:  # stands in for SIFT: two keypoints on the extraction image's outer pixel corners
-        def detectAndCompute(self, gray, _):
-            h, w = gray.shape
-            seen["size"] = (w, h)
-            kps = [cv2.KeyPoint(-0.5, -0.5, 1.0), cv2.KeyPoint(w - 0.5, h - 0.5, 1.0)]
-            return kps, np.ones((2, 128), np.float32)
-
-    m = Matcher(MatcherConfig(backend="sift", probe_crop_px=640, mask_dilation_px=0))
-    m._sift = CornerDetector()
-    f = m.features(0, _textured(), mask)
-    (r0, r1, c0, c1), size = probe_crop(mask, 640, m.config.crop_margin)
-    assert seen["size"] == size and max(size) == 640 and size[1] / (r1 - r0) != 640 / (c1 - c0)
-    np.testing.assert_allclose(f.uv, [[c0 - 0.5, r0 - 0.5], [c1 - 0.5, r1 - 0.5]], atol=1e-9)
 
 
 def test_unknown_backend_refused():
