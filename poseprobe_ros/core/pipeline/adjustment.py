@@ -71,27 +71,26 @@ class PoseAdjuster:
         """Incremental bundle adjustment with a newly registered view. The view is taken back (and every pose
         restored) when, adjusted, it still disagrees with the posed views: its matches were wrong as a set."""
         view = self._views[index]
-        saved = {k: self._views[k].estimate.T_probe_camera.copy() for k in self._views.registered() if k != index}
-        state = (self._structure, self._adjusted_views, self._trust.scene_pull)
+        others = [k for k in self._views.registered() if k != index]
+        start = self._snapshot(index)
         view.estimate = estimate
         self._shape.drop_refiner()
-        check = view.silhouette is not None and bool(saved)
+        check = view.silhouette is not None and bool(others)
         cfg = self.config.bundle_adjust
         with_scene = cfg.scene_in_incremental or view.by_scene
-        n_views = len(saved) + 1
+        n_views = len(others) + 1
         only = index if _local(cfg.local_from_views, n_views) else None
         if check:
             # first on the matches alone: started from the PnP pose, the joint adjustment can bend a
             # wrong match set into agreement with the silhouettes; from the matches' own optimum it cannot
             alone = index if only is not None or _local(cfg.local_check_from_views, n_views) else None
-            self.adjust(with_scene=with_scene, silhouettes=False, only=alone, structure=state[0])
-        self.adjust(with_scene=with_scene, only=only, structure=state[0])
+            self.adjust(with_scene=with_scene, silhouettes=False, only=alone, structure=start["structure"])
+        self.adjust(with_scene=with_scene, only=only, structure=start["structure"])
         if not check:
             return
-        why = self._disagreement(index, list(saved))
+        why = self._disagreement(index, others)
         if why:
-            self._views.set_poses(saved)
-            self._structure, self._adjusted_views, self._trust.scene_pull = state
+            self._restore(start)
             view.matches, view.by_scene = {}, False
             view.estimate = ViewEstimate(view.frame.stamp, False, None,
                                          f"view {view.frame.stamp}: {why} ({estimate.reason})",
