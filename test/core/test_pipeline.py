@@ -208,3 +208,29 @@ def test_hypotheses_that_stay_apart_at_equal_cost_refuse_the_view(capture, monke
     assert not views[2].registered and "ambiguous: 2 pose hypotheses" in views[2].reason, views[2].reason
     assert " vs " in views[2].reason and "waiting for more posed views" in views[2].reason
     assert all(e.registered and np.isfinite(e.T_probe_camera).all() for e in views[:2]), [e.reason for e in views]
+
+
+def test_an_ambiguous_view_is_weighed_again_only_when_the_posed_views_change(capture, monkeypatch):
+    """A tie found against views 0 and 1 is not re-weighed by retries while those stay the posed set (the retry in
+    estimate_capture included); once the posed set changes, the view is weighed again."""
+    from poseprobe_ros.core.pipeline.registrar import ViewRegistrar
+
+    _with_rival(monkeypatch, 0.5)
+    tied = ViewRegistrar._register_by_probe
+    weighed = []
+
+    def counted(self, index, posed):
+        weighed.extend([index] if index == 2 else [])
+        return tied(self, index, posed)
+
+    monkeypatch.setattr(ViewRegistrar, "_register_by_probe", counted)
+    config = PipelineConfig()
+    config.pnp.hypothesis_deg, config.pnp.hypothesis_cost_ratio = -1.0, 0.0
+    run = estimate_capture(capture.frames, config, max_steps=0)
+    pipe = run.pipeline
+    assert "ambiguous" in pipe.candidate_estimates()[2].reason and len(weighed) == 1
+    pipe.retry_unregistered()
+    assert len(weighed) == 1
+    assert pipe.remove_view(pipe.candidate_estimates()[1].stamp, "the test takes view 1 out")
+    pipe.retry_unregistered()
+    assert len(weighed) == 2

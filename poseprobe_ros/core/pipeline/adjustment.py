@@ -103,8 +103,13 @@ class PoseAdjuster:
 
         Clearly: the only one the adjustment does not take back; or, both kept, they end within pnp.hypothesis_deg
         of each other (one answer; the lower cost is kept), or one's cost over the probe's own evidence is at most
-        pnp.hypothesis_cost_ratio times the other's. The view's `hypotheses` record what was weighed."""
+        pnp.hypothesis_cost_ratio times the other's. A single hypothesis is adjust_with. The view's `hypotheses`
+        record what was weighed, its `ambiguous_among` the posed views it was ambiguous against."""
         view = self._views[index]
+        view.hypotheses, view.ambiguous_among = [], None
+        if len(hypotheses) == 1:
+            self.adjust_with(index, hypotheses[0])
+            return False
         start = self._snapshot(index)
         outcomes = []
         for hypothesis in hypotheses:
@@ -136,6 +141,7 @@ class PoseAdjuster:
                                          f"{outcomes[rival][0]['estimates'][index].reason}")
             return False
         self._restore(start)
+        view.ambiguous_among = frozenset(self._views.registered())
         costs = " vs ".join(f"{outcomes[k][1]:.1f}" for k in order)
         view.matches, view.by_scene = {}, False
         view.estimate = ViewEstimate(view.frame.stamp, False, None,

@@ -80,10 +80,13 @@ class PoseProbePipeline:
         return self._trust.reported(index)
 
     def retry_unregistered(self) -> list[ViewEstimate]:
-        """Try again every view that failed (more views may be posed now); returns the estimates."""
+        """Try again every view that failed (more views may be posed now); returns the estimates. A view found
+        ambiguous waits for a change of the posed views it was weighed against (refinement alone seldom decides)."""
         for k, v in enumerate(self._views):
-            if not v.estimate.registered and not v.estimate.removed and self._views.registered():
-                self._try_register(k)
+            posed = frozenset(self._views.registered())
+            if v.estimate.registered or v.estimate.removed or not posed or v.ambiguous_among == posed:
+                continue
+            self._try_register(k)
         self._trust.assess()
         return self.estimates()
 
@@ -108,12 +111,8 @@ class PoseProbePipeline:
         except RegistrationError as exc:
             return ViewEstimate(view.frame.stamp, False, None, str(exc), 0, 0.0)
         by_probe = not view.by_scene
-        if len(hypotheses) > 1:
-            if self._adjuster.adjust_hypotheses(index, hypotheses):
-                return view.estimate  # ambiguous: refused with the hypotheses named; retried with more views
-        else:
-            view.hypotheses = []
-            self._adjuster.adjust_with(index, hypotheses[0])
+        if self._adjuster.adjust_hypotheses(index, hypotheses):
+            return view.estimate  # ambiguous: refused with the hypotheses named; retried with more views
         if view.estimate.registered or not by_probe or not self._views.registered():
             return view.estimate
         # the probe's matches gave a pose the silhouettes refuse (a probe whose faces look alike, a wrong turn): the

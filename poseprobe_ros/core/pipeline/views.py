@@ -45,6 +45,7 @@ class PipelineView:
     silhouette: Silhouette | None = None  # outline of the undistorted mask (epipolar tangency)
     by_scene: bool = False  # registered from full-image matches (too few probe matches)
     hypotheses: list[dict] = field(default_factory=list)  # competing poses last weighed (adjust_hypotheses)
+    ambiguous_among: frozenset[int] | None = None  # posed views the hypotheses last tied against (None: no tie)
 
 
 class ViewSet:
