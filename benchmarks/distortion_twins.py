@@ -8,6 +8,10 @@ A seed's scene is the generator's default ranges with |k1| between 0.05 and 0.1 
 seed), probe kinds in turn. The twins' figure is gauge-free: for every pair of views posed in both, the angle
 between the two relative rotations (R_i^T R_j); issue 22 asks for 0.1 deg. Each capture's rotation errors against
 the ground truth (Umeyama) are beside it.
+
+Two controls say where a difference comes from: the distorted capture remapped to the pinhole camera before it is
+posed (what undistorting on arrival gives: the same input as the pinhole twin but for resampling blur), and the
+pinhole twin posed a second time (the chain's run-to-run spread on identical input).
 """
 from __future__ import annotations
 
@@ -30,6 +34,7 @@ import torch  # noqa: E402
 from poseprobe_ros.bagio.reader import read_capture_bag  # noqa: E402
 from poseprobe_ros.core.config import PipelineConfig  # noqa: E402
 from poseprobe_ros.core.evaluation import evaluate_poses  # noqa: E402
+from poseprobe_ros.core.geometry.camera import undistort_image  # noqa: E402
 from poseprobe_ros.core.geometry.se3 import rotation_angle_deg  # noqa: E402
 from poseprobe_ros.core.pipeline import estimate_capture  # noqa: E402
 from poseprobe_ros.synth.capture import CaptureConfig, make_capture, write_capture_bag  # noqa: E402
@@ -54,6 +59,16 @@ def pinhole_twin(capture):
     """The same capture rendered without the lens's distortion (K, poses, stamps and scene unchanged)."""
     camera = replace(capture.camera, D=np.zeros_like(capture.camera.D))
     views = [replace(v, image=render(capture.scene.geometry, camera, v.spec.T_scene_camera, capture.config.render))
+             for v in capture.views]
+    return replace(capture, camera=camera, views=views)
+
+
+def remapped_twin(capture):
+    """The distorted capture's images, masks and depth remapped to the pinhole camera with the same K."""
+    camera = replace(capture.camera, D=np.zeros_like(capture.camera.D))
+    views = [replace(v, image=replace(v.image, **{name: undistort_image(getattr(v.image, name), capture.camera,
+                                                                        nearest=name != "rgb")
+                                                  for name in ("rgb", "depth", "mask")}))
              for v in capture.views]
     return replace(capture, camera=camera, views=views)
 
@@ -91,14 +106,19 @@ def main(argv=None) -> int:
     rows = []
     for seed in parse_seeds(args.seeds):
         capture = distorted_capture(seed)
+        pinhole = pinhole_twin(capture)
         runs = {name: pose_capture(c, work / f"{name}_{seed}.mcap", config)
-                for name, c in (("distorted", capture), ("pinhole", pinhole_twin(capture)))}
+                for name, c in (("distorted", capture), ("pinhole", pinhole), ("remapped", remapped_twin(capture)),
+                                ("pinhole_again", pinhole))}
         diffs = twin_difference_deg(runs["distorted"], runs["pinhole"])
         row = {"seed": seed, "probe": capture.config.probe_kind, "D": np.round(capture.camera.D, 4).tolist(),
                "pair_difference_deg": diffs,
+               "remapped_vs_pinhole_deg": twin_difference_deg(runs["remapped"], runs["pinhole"]),
+               "pinhole_rerun_deg": twin_difference_deg(runs["pinhole_again"], runs["pinhole"]),
                **{f"{name}_{key}": run[key] for name, run in runs.items() for key in ("rot_deg", "reasons", "seconds")}}
         rows.append(row)
-        print(f"{seed} {row['probe']:4s} k1={row['D'][0]:+.3f} twin pairs {diffs} "
+        print(f"{seed} {row['probe']:4s} k1={row['D'][0]:+.3f} twin pairs {diffs} remapped "
+              f"{row['remapped_vs_pinhole_deg']} rerun {row['pinhole_rerun_deg']} "
               f"distorted {list(row['distorted_rot_deg'].values())} pinhole {list(row['pinhole_rot_deg'].values())}",
               flush=True)
         diffs_all = [d for r in rows for d in r["pair_difference_deg"]]

@@ -225,16 +225,21 @@ def stage_change(before_file: str, after_file: str, stage: str) -> str:
 
 @renderer
 def distortion_twins() -> str:
-    """Per scene: the twins' relative-rotation differences per view pair and each capture's rotation errors."""
+    """Per scene: the twins' relative-rotation differences per view pair, the two controls' (the distorted capture
+    remapped to the pinhole camera; the pinhole twin posed again) and each capture's rotation errors."""
     def errors(values: dict) -> str:
         return " / ".join(f(v) for v in values.values()) or "none posed"
 
-    rows = [[r["seed"], r["probe"], f(r["D"][0], 3), " / ".join(f(d) for d in r["pair_difference_deg"]) or "–",
+    def pairs(values: list | None) -> str:
+        return " / ".join(f(d) for d in values) if values else "–"
+
+    rows = [[r["seed"], r["probe"], f(r["D"][0], 3), pairs(r["pair_difference_deg"]),
+             pairs(r.get("remapped_vs_pinhole_deg")), pairs(r.get("pinhole_rerun_deg")),
              errors(r["distorted_rot_deg"]), errors(r["pinhole_rot_deg"])]
             for r in load("results_distortion_twins.json")["rows"]]
     return block(("results_distortion_twins.json",), table(
-        ["seed", "probe", "k1", "twins' difference per view pair deg", "distorted: rot err per view deg",
-         "pinhole: rot err per view deg"], rows))
+        ["seed", "probe", "k1", "twins' difference per view pair deg", "remapped vs pinhole deg",
+         "pinhole posed again deg", "distorted: rot err per view deg", "pinhole: rot err per view deg"], rows))
 
 
 def pose_rows(rows: list[dict], first: bool = True) -> list[list[str]]:
