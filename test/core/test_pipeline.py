@@ -46,6 +46,20 @@ def test_all_views_registered_and_accurate(capture, run):
         assert e.T_probe_camera.shape == (4, 4) and np.isfinite(e.T_probe_camera).all()
 
 
+def test_raw_probe_matches_hold_every_kept_inlier(run):
+    """raw_probe_pair_matches are the matches before the poses selected them: every pair of registered views matched
+    so far (a pair may keep no inliers: a view registered against another), each holding its kept inliers."""
+    raw = {(p.i, p.j): p for p in run.pipeline.raw_probe_pair_matches()}
+    kept = run.pipeline.pair_matches()
+    assert {frozenset(k) for k in raw} >= {frozenset((p.i, p.j)) for p in kept} and len(raw) == 3 and kept
+    for p in kept:
+        r = raw.get((p.i, p.j))
+        uv_i, uv_j = (r.uv_i, r.uv_j) if r is not None else (raw[(p.j, p.i)].uv_j, raw[(p.j, p.i)].uv_i)
+        assert len(uv_i) >= len(p.uv_i) > 0
+        d = np.abs(uv_i[None, :, :] - p.uv_i[:, None, :]).sum(-1) + np.abs(uv_j[None] - p.uv_j[:, None]).sum(-1)
+        assert d.min(axis=1).max() < 1e-6
+
+
 def test_probe_in_front_of_every_camera(run):
     for e in run.estimates:
         centre_in_cam = np.linalg.inv(e.T_probe_camera)[:3, 3]

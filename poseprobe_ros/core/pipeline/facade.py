@@ -135,6 +135,13 @@ class PoseProbePipeline:
         """All stored (inlier) probe matches between registered views."""
         return self._views.pair_matches()
 
+    def raw_probe_pair_matches(self) -> list[PairMatches]:
+        """Every probe match computed between registered views, inliers or not: what the poses are judged against
+        without the selection that they made (benchmarks/evidence_at_truth.py)."""
+        reg = set(self._views.registered())
+        return [PairMatches(a, b, m.uv_a, m.uv_b, m.confidence)
+                for (a, b), m in self._matches.computed_probe().items() if a in reg and b in reg and len(m)]
+
     def scene_pair_matches(self) -> list[PairMatches]:
         """The full-image matches already computed between registered views that agree with the current poses (the
         arm cell uses them and must not add a whole-image matching to a keyframe's path)."""

@@ -81,6 +81,10 @@ class MatchCache:
         agreeing = int((near < self.config.bundle_adjust.scene_epipolar_px).sum())
         return agreeing >= self._scene_matcher.config.accept_expected_support
 
+    def computed_probe(self) -> dict[tuple[int, int], Matches]:
+        """(a, b) -> the probe matches computed so far (uv_a in view a), before any pose selected its inliers."""
+        return self._probe
+
     def computed_scene(self) -> dict[tuple[int, int], Matches]:
         """(a, b) with a < b -> the full-image matches computed so far, in the order they were computed."""
         return self._scene
