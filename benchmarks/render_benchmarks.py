@@ -242,6 +242,25 @@ def distortion_twins() -> str:
          "pinhole posed again deg", "distorted: rot err per view deg", "pinhole: rot err per view deg"], rows))
 
 
+@renderer
+def evidence_at_truth() -> str:
+    """Per trust scene: the candidates' verdicts, the probe evidence's cost at the pipeline's poses and at the truth
+    (raw matches with silhouettes; kept inliers), and each pair's relative rotation error."""
+    rows = []
+    for r in load("results_evidence_at_truth.json")["rows"]:
+        verdicts = "; ".join(f"{v[0]} {f(v[1], 1) if v[1] is not None else ''}".strip() for v in r["verdicts"])
+        if r.get("cost_at_poses") is None:
+            rows.append([r["seed"], r["probe"], verdicts, "–", "–", "–", "–"])
+            continue
+        truth_higher = "yes" if r["cost_at_truth"] > r["cost_at_poses"] else "no"
+        rows.append([r["seed"], r["probe"], verdicts, f"{f(r['cost_at_poses'], 1)} / {f(r['cost_at_truth'], 1)}",
+                     f"{f(r['inlier_cost_at_poses'], 1)} / {f(r['inlier_cost_at_truth'], 1)}", truth_higher,
+                     " / ".join(f"{k} {f(v, 1)}" for k, v in r["pair_rot_err_deg"].items())])
+    return block(("results_evidence_at_truth.json",), table(
+        ["seed", "probe", "candidates: verdict, error deg", "cost, raw matches: poses / truth",
+         "cost, kept inliers: poses / truth", "truth costs more", "pair rotation error deg"], rows))
+
+
 def pose_rows(rows: list[dict], first: bool = True) -> list[list[str]]:
     out = []
     for r in rows:
