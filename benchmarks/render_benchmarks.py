@@ -844,11 +844,13 @@ for _name, _files in (("trust-dev", ("results_trust_dev.json",)),
                       ("trust-dev2", ("results_trust_dev2.json",)),
                       ("trust-heldback3", ("results_trust_heldback3.json",)),
                       ("trust-heldback4", ("results_trust_heldback4.json",)),
-                      ("trust-heldback5", ("results_trust_heldback5.json",))):
+                      ("trust-heldback5", ("results_trust_heldback5.json",)),
+                      ("trust-heldback6", ("results_trust_heldback6.json",))):
     RENDERERS[_name] = functools.partial(_trust_report, *_files)
 
 for _name, _files in (("trust-dev-change", ("results_trust_dev_994300f.json", "results_trust_dev.json")),
                       ("trust-heldback-change", ("results_trust_heldback_994300f.json", "results_trust_heldback.json")),
+                      ("trust-heldback6-change", ("results_trust_heldback6_0a32920.json", "results_trust_heldback6.json")),
                       # seeds 1020-1039 without the ray-to-probe hinge (bundle_adjust.ray_weight=0), not adopted
                       ("trust-no-hinge", ("results_trust_dev2.json", "results_trust_dev2_nohinge.json"))):
     RENDERERS[_name] = functools.partial(_trust_compare, *_files)
