@@ -845,7 +845,8 @@ for _name, _files in (("trust-dev", ("results_trust_dev.json",)),
                       ("trust-heldback3", ("results_trust_heldback3.json",)),
                       ("trust-heldback4", ("results_trust_heldback4.json",)),
                       ("trust-heldback5", ("results_trust_heldback5.json",)),
-                      ("trust-heldback6", ("results_trust_heldback6.json",))):
+                      ("trust-heldback6", ("results_trust_heldback6.json",)),
+                      ("trust-dev3", ("results_trust_dev3.json",))):
     RENDERERS[_name] = functools.partial(_trust_report, *_files)
 
 for _name, _files in (("trust-dev-change", ("results_trust_dev_994300f.json", "results_trust_dev.json")),
