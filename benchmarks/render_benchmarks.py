@@ -871,6 +871,7 @@ for _name, _table, _file in (("arm-cell-bags", arm_cell_table, "results_arm_cell
                              ("latency-coarse-turns", latency_table, "results_latency_coarse.json"),
                              ("latency-coarse-turns-box", latency_table, "results_latency_coarse_box.json"),
                              ("latency-dtu6", latency_table, "results_latency_dtu6.json"),
+                             ("latency-6view", latency_table, "results_latency_6view.json"),
                              ("scene-session7", development_runs, "results_scene_session7.json"),
                              ("scene-session11", development_runs, "results_scene_session11.json")):
     RENDERERS[_name] = functools.partial(_table, _file)
